@@ -1,0 +1,50 @@
+"""bhutils: quasi-velocities, Hamel coefficients and the Boltzmann–Hamel equations.
+
+A companion library to Maruskin & Bloch, *The Boltzmann–Hamel Equations for
+Optimal Control*.  Data flows one way:
+
+``QuasiBasis`` (Ψ, Φ, γ) → equations (``boltzmann_hamel``, the optimal-control
+theorems, the classical forms) → ``FirstOrderSystem`` → ``solve`` → ``Solution``.
+"""
+
+from .basis import (
+    QuasiBasis,
+    check_transpositional_relation,
+    hamel_coefficients,
+    simplify_expr,
+    transpositional_residual,
+)
+from .errors import BHError, ConvergenceError, CostError, ShapeError, SingularError, SymbolError
+from .mechanics import (
+    BHTerms,
+    boltzmann_hamel,
+    boltzmann_hamel_terms,
+    constrained_lagrangian,
+    quasi_forces,
+    quasi_lagrangian,
+)
+from .system import FirstOrderSystem, NumericSystem
+
+__all__ = [
+    "QuasiBasis",
+    "hamel_coefficients",
+    "transpositional_residual",
+    "check_transpositional_relation",
+    "simplify_expr",
+    "boltzmann_hamel",
+    "boltzmann_hamel_terms",
+    "BHTerms",
+    "quasi_forces",
+    "quasi_lagrangian",
+    "constrained_lagrangian",
+    "FirstOrderSystem",
+    "NumericSystem",
+    "BHError",
+    "ShapeError",
+    "SymbolError",
+    "SingularError",
+    "CostError",
+    "ConvergenceError",
+]
+
+__version__ = "0.1.0"

@@ -1,0 +1,257 @@
+"""The paper's example systems, defined once for the chapters, tests and benchmarks.
+
+Each function returns an :class:`Example`: the quasi-basis exactly as printed
+in the paper (constraint rows first, the paper's subscripts kept through
+``labels``), the unconstrained Lagrangian where the example has dynamics, the
+cost integrand, default numbers for the parameters, and a default two-point
+problem (time and endpoints) used across the book.
+
+Nothing here is an equation to be checked: these are the paper's *inputs*.
+Everything the paper derives from them is computed by the rest of bhutils.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import sympy as sp
+
+from .basis import QuasiBasis
+
+__all__ = [
+    "Example",
+    "heisenberg",
+    "vertical_disc",
+    "falling_disc",
+    "rigid_body",
+    "falling_disc_vectors",
+]
+
+half = sp.Rational(1, 2)
+
+
+@dataclass(frozen=True)
+class Example:
+    """One of the paper's systems.
+
+    Attributes
+    ----------
+    name : str
+    section : str
+        Where it appears in the paper.
+    basis : QuasiBasis
+    lagrangian : sympy.Expr or None
+        Unconstrained L(q, q̇), for dynamic problems and mechanics.
+    cost : sympy.Expr or None
+        Kinematic: C(q, u^I) in the free quasi-velocities (the controls).
+        Dynamic: g(q, q̇, Q) in the free quasi-forces ``basis.Q[m:]``.
+    values : dict
+        Default numbers for ``basis.parameters``.
+    T : float
+        Default horizon.
+    start, end : dict
+        Default boundary values (symbols of ``basis.q`` and, for dynamic
+        problems, ``basis.u[m:]``).
+    """
+
+    name: str
+    section: str
+    basis: QuasiBasis
+    lagrangian: Any = None
+    cost: Any = None
+    values: Mapping = field(default_factory=dict)
+    T: float = 1.0
+    start: Mapping = field(default_factory=dict)
+    end: Mapping = field(default_factory=dict)
+
+
+def heisenberg(a: float = 1.0, T: float = 1.0) -> Example:
+    """Brockett's Heisenberg system (§4.2): ż = yẋ − xẏ, cost ½(w₁² + w₂²).
+
+    Quasi-velocities u₁ = yẋ − xẏ − ż (the constraint), u₂ = ẋ, u₃ = ẏ.
+    Default problem: (0, 0, 0) → (0, 0, a) in time T.
+    """
+    x, y, z = sp.symbols("x y z", real=True)
+    Psi = sp.Matrix([[y, -x, -1], [1, 0, 0], [0, 1, 0]])
+    B = QuasiBasis([x, y, z], Psi, 1)
+    u2, u3 = B.u[1:]
+    return Example(
+        name="Heisenberg system",
+        section="§4.2",
+        basis=B,
+        cost=half * (u2**2 + u3**2),
+        T=T,
+        start={x: 0.0, y: 0.0, z: 0.0},
+        end={x: 0.0, y: 0.0, z: float(a)},
+    )
+
+
+def vertical_disc(dynamic: bool = False, symbolic: bool = False) -> Example:
+    """The vertical rolling disc (§4.3 kinematic, §5.2 dynamic).
+
+    q = (x, y, θ, φ); constraints ẋ − cos φ θ̇ = 0, ẏ − sin φ θ̇ = 0; u₃ = θ̇, u₄ = φ̇.
+    The Lagrangian ½m(ẋ² + ẏ²) + ½Iθ̇² + ½Jφ̇² with the paper's numbers
+    m = 1, I = ½, J = ¼ gives its equations (3/2)θ̈ = w₃, (1/4)φ̈ = w₄.
+    With ``symbolic=True`` m, I, J stay symbols (defaults in ``values``).
+
+    Kinematic cost ½(u₃² + u₄²); dynamic cost ½(Q₃² + Q₄²) in the torques.
+    Default problem: a sideways "parallel parking" shift (0, 0, 0, 0) → (0, 1, 0, 0)
+    in T = 1, at rest at both ends for the dynamic problem.
+    """
+    x, y, th, ph = sp.symbols("x y theta phi", real=True)
+    Psi = sp.Matrix(
+        [[1, 0, -sp.cos(ph), 0], [0, 1, -sp.sin(ph), 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+    )
+    if symbolic:
+        mass, I, J = sp.symbols("m I J", positive=True)
+        params, values = [mass, I, J], {mass: 1.0, I: 0.5, J: 0.25}
+    else:
+        mass, I, J = 1, half, sp.Rational(1, 4)
+        params, values = [], {}
+    B = QuasiBasis([x, y, th, ph], Psi, 2, parameters=params)
+    xd, yd, thd, phd = B.qdot
+    L = half * mass * (xd**2 + yd**2) + half * I * thd**2 + half * J * phd**2
+    start = {x: 0.0, y: 0.0, th: 0.0, ph: 0.0}
+    end = {x: 0.0, y: 1.0, th: 0.0, ph: 0.0}
+    if dynamic:
+        Q3, Q4 = B.Q[2:]
+        cost = half * (Q3**2 + Q4**2)
+        start.update({B.u[2]: 0.0, B.u[3]: 0.0})
+        end.update({B.u[2]: 0.0, B.u[3]: 0.0})
+    else:
+        cost = half * (B.u[2] ** 2 + B.u[3] ** 2)
+    return Example(
+        name="vertical rolling disc" + (" (torque controls)" if dynamic else ""),
+        section="§5.2" if dynamic else "§4.3",
+        basis=B,
+        lagrangian=L,
+        cost=cost,
+        values=values,
+        T=1.0,
+        start=start,
+        end=end,
+    )
+
+
+def falling_disc_vectors(q, qdot, r):
+    """Kinematics of the falling disc in the paper's Euler angles (φ, θ, ψ, x, y).
+
+    φ turns about the vertical, θ about the line of nodes A_x, ψ about the disc's
+    axis B_z, which makes the angle θ with the vertical (θ = π/2 is upright).
+    Returns (angular velocity ω, centre velocity v_C, contact-point velocity of
+    the disc's material point, the body axes (B_y, A_x, B_z)) as 3-vectors in the
+    ground frame.  The body-axis components of ω are the paper's
+    (ω_d, θ̇, Ω) = (φ̇ sin θ, θ̇, φ̇ cos θ + ψ̇), and the no-slip condition is the
+    paper's ẋ + rψ̇ cos φ = 0, ẏ + rψ̇ sin φ = 0.
+    """
+    ph, th, ps, x, y = q
+    Nz = sp.Matrix([0, 0, 1])
+    Ax = sp.Matrix([sp.cos(ph), sp.sin(ph), 0])
+    Ay = sp.Matrix([-sp.sin(ph), sp.cos(ph), 0])
+    By = sp.cos(th) * Ay + sp.sin(th) * Nz
+    Bz = -sp.sin(th) * Ay + sp.cos(th) * Nz
+    phd, thd, psd, xd, yd = qdot
+    omega = phd * Nz + thd * Ax + psd * Bz
+    centre = sp.Matrix([x, y, 0]) + r * By
+    v_centre = centre.jacobian(list(q)) * sp.Matrix(list(qdot))
+    v_contact = v_centre + omega.cross(-r * By)
+    return omega, v_centre, v_contact, (By, Ax, Bz)
+
+
+def falling_disc(dynamic: bool = False) -> Example:
+    """The falling rolling disc (§4.4), coordinates ordered (φ, θ, ψ, x, y) as in the paper.
+
+    Quasi-velocities u₁ = φ̇ sin θ, u₂ = θ̇, u₃ = φ̇ cos θ + ψ̇ and the constraints
+    u₄ = ẋ + rψ̇ cos φ, u₅ = ẏ + rψ̇ sin φ.  The paper numbers the constraints 4, 5
+    and lists them last; bhutils wants constraint rows first, so the rows are
+    reordered to (4, 5, 1, 2, 3) and ``labels`` keeps the paper's names.
+
+    Lagrangian: ½m|v_C|² + ½A(u₁² + u₂²) + ½C u₃² − m g r sin θ (A diametral,
+    C axial moment of inertia), in ordinary velocities.  Kinematic cost
+    ½(u₁² + u₂² + u₃²).  Default problem (r = 1): from upright at the origin,
+    (φ, θ, ψ, x, y) = (0, π/2, 0, 0, 0), to (π/2, π/2, −π/2, 1, 1) in T = 1: a
+    quarter turn of heading while rolling a quarter revolution, which an upright
+    disc achieves exactly by rolling along a quarter circle of radius 2/π.
+    """
+    ph, th, ps, x, y = sp.symbols("phi theta psi x y", real=True)
+    r, mass, g, A, C = sp.symbols("r m g A C", positive=True)
+    rows = sp.Matrix(
+        [
+            [sp.sin(th), 0, 0, 0, 0],
+            [0, 1, 0, 0, 0],
+            [sp.cos(th), 0, 1, 0, 0],
+            [0, 0, r * sp.cos(ph), 1, 0],
+            [0, 0, r * sp.sin(ph), 0, 1],
+        ]
+    )
+    Psi = rows.extract([3, 4, 0, 1, 2], list(range(5)))
+    params = [r, mass, g, A, C] if dynamic else [r]
+    B = QuasiBasis([ph, th, ps, x, y], Psi, 2, parameters=params, labels=(4, 5, 1, 2, 3))
+    u1, u2, u3 = B.u[2:]
+    L = None
+    if dynamic:
+        omega, v_c, _, axes = falling_disc_vectors(B.q, B.qdot, r)
+        w = [sp.expand(omega.dot(e)) for e in axes]
+        L = half * mass * v_c.dot(v_c) + half * (A * w[0] ** 2 + A * w[1] ** 2 + C * w[2] ** 2)
+        L = sp.expand(L - mass * g * r * sp.sin(th))
+    values = {r: 1.0}
+    if dynamic:
+        # A uniform disc of unit mass and radius: A = mr²/4, C = mr²/2.
+        values.update({mass: 1.0, g: 9.81, A: 0.25, C: 0.5})
+    pi = float(sp.pi)
+    return Example(
+        name="falling rolling disc",
+        section="§4.4",
+        basis=B,
+        lagrangian=L,
+        cost=half * (u1**2 + u2**2 + u3**2),
+        values=values,
+        T=1.0,
+        start={ph: 0.0, th: pi / 2, ps: 0.0, x: 0.0, y: 0.0},
+        end={ph: pi / 2, th: pi / 2, ps: -pi / 2, x: 1.0, y: 1.0},
+    )
+
+
+def rigid_body(inertia=None) -> Example:
+    """The free rigid body in Type-I Euler angles (ψ, θ, φ) with torque controls (§5.3).
+
+    u = (ω_x, ω_y, ω_z), the body angular velocity; L = ½(I_xx u₁² + I_yy u₂² + I_zz u₃²);
+    cost ½(M_x² + M_y² + M_z²) with the body torques M = (Q₁, Q₂, Q₃).
+
+    ``inertia=None`` keeps I_xx, I_yy, I_zz symbolic (defaults (1, 1, 1), the
+    sphere); a triple of numbers fixes them.  Default problem: the paper's
+    reorientation q(0) = 0, ω(0) = 0 → q(1) = (π, −π/4, π/5), ω(1) = 0.
+    """
+    ps, th, ph = sp.symbols("psi theta phi", real=True)
+    Psi = sp.Matrix(
+        [
+            [-sp.sin(th), 0, 1],
+            [sp.cos(th) * sp.sin(ph), sp.cos(ph), 0],
+            [sp.cos(th) * sp.cos(ph), -sp.sin(ph), 0],
+        ]
+    )
+    if inertia is None:
+        Ixx, Iyy, Izz = sp.symbols("I_xx I_yy I_zz", positive=True)
+        params, values = [Ixx, Iyy, Izz], {Ixx: 1.0, Iyy: 1.0, Izz: 1.0}
+    else:
+        Ixx, Iyy, Izz = (sp.nsimplify(v) for v in inertia)
+        params, values = [], {}
+    B = QuasiBasis([ps, th, ph], Psi, 0, parameters=params)
+    u = sp.Matrix(B.u)
+    L = B.to_ordinary(half * (Ixx * u[0] ** 2 + Iyy * u[1] ** 2 + Izz * u[2] ** 2))
+    L = sp.expand(L)
+    Mx, My, Mz = B.Q
+    pi = float(sp.pi)
+    return Example(
+        name="free rigid body",
+        section="§5.3",
+        basis=B,
+        lagrangian=L,
+        cost=half * (Mx**2 + My**2 + Mz**2),
+        values=values,
+        T=1.0,
+        start={ps: 0.0, th: 0.0, ph: 0.0, B.u[0]: 0.0, B.u[1]: 0.0, B.u[2]: 0.0},
+        end={ps: pi, th: -pi / 4, ph: pi / 5, B.u[0]: 0.0, B.u[1]: 0.0, B.u[2]: 0.0},
+    )

@@ -1,0 +1,229 @@
+"""One first-order system type shared by every formulation.
+
+Mechanics (eqs. 5–6), Theorem 1 (eqs. 9–11), Theorem 2 (eqs. 13, 14, 24) and
+the classical multiplier forms all produce a :class:`FirstOrderSystem`: a list
+of state symbols x and sympy right-hand sides f(x) with ẋ = f(x).  It carries
+what the solvers need (which states are fixed at the ends, the cost integrand,
+how to recover the controls) and compiles itself to fast numerical code.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable
+
+import numpy as np
+import sympy as sp
+
+from .errors import ShapeError, SymbolError
+
+__all__ = ["FirstOrderSystem", "NumericSystem"]
+
+
+@dataclass(frozen=True)
+class FirstOrderSystem:
+    """A first-order ODE system ẋ = f(x; p) with sympy right-hand sides.
+
+    Attributes
+    ----------
+    states : tuple of Symbol
+        The state vector x.
+    rhs : sympy.Matrix
+        f(x), one entry per state.
+    parameters : tuple of Symbol
+        Constants that must be given numbers before numerical use.
+    inputs : tuple of Symbol
+        Exogenous inputs (applied quasi-forces) that ``rhs`` may contain.
+    name : str
+        A short description, e.g. ``"Boltzmann-Hamel (eqs. 5-6)"``.
+    fixed_start, fixed_end : tuple of Symbol
+        States prescribed at t = 0 and t = T in a two-point problem.
+    controls : dict
+        Control name → expression in the states (u^I for kinematic problems,
+        the forces Q_I of eq. 5 for dynamic ones).
+    cost : sympy.Expr or None
+        The running cost as a function of the states.
+    coordinates : tuple of Symbol
+        The configuration coordinates q among the states.
+    info : dict
+        Further facts (n, m, formulation) that chapters report.
+    """
+
+    states: tuple
+    rhs: sp.Matrix
+    parameters: tuple = ()
+    inputs: tuple = ()
+    name: str = ""
+    fixed_start: tuple = ()
+    fixed_end: tuple = ()
+    controls: Mapping = field(default_factory=dict)
+    cost: Any = None
+    coordinates: tuple = ()
+    info: Mapping = field(default_factory=dict)
+
+    def __post_init__(self):
+        states = tuple(self.states)
+        rhs = sp.Matrix(self.rhs)
+        if rhs.shape != (len(states), 1):
+            raise ShapeError(f"rhs must have one entry per state ({len(states)}); got shape {rhs.shape}")
+        if len(set(states)) != len(states):
+            raise SymbolError("states must be distinct symbols")
+        object.__setattr__(self, "states", states)
+        object.__setattr__(self, "rhs", rhs)
+        object.__setattr__(self, "parameters", tuple(self.parameters))
+        object.__setattr__(self, "inputs", tuple(self.inputs))
+        object.__setattr__(self, "fixed_start", tuple(self.fixed_start))
+        object.__setattr__(self, "fixed_end", tuple(self.fixed_end))
+        object.__setattr__(self, "coordinates", tuple(self.coordinates))
+        object.__setattr__(self, "controls", dict(self.controls))
+        object.__setattr__(self, "info", dict(self.info))
+        allowed = set(states) | set(self.parameters) | set(self.inputs)
+        unknown = rhs.free_symbols - allowed
+        if unknown:
+            raise SymbolError(
+                f"right-hand side mentions symbols that are not states, parameters or inputs: "
+                f"{sorted(map(str, unknown))}"
+            )
+
+    # ----------------------------------------------------------------- views
+    @property
+    def size(self) -> int:
+        """The number of first-order equations."""
+        return len(self.states)
+
+    def __len__(self) -> int:
+        return self.size
+
+    def as_dict(self) -> dict:
+        """{state: rhs} — convenient for comparing with printed equations."""
+        return dict(zip(self.states, self.rhs))
+
+    def __getitem__(self, state) -> sp.Expr:
+        """The right-hand side of one state's equation."""
+        try:
+            return self.rhs[self.states.index(state)]
+        except ValueError:
+            raise KeyError(f"{state} is not a state of this system") from None
+
+    def equations(self) -> list[sp.Eq]:
+        """The equations as ``Eq(ẋ_k, f_k)`` with a dotted symbol on the left."""
+        return [sp.Eq(sp.Symbol(r"\dot{" + sp.latex(x) + "}"), f) for x, f in zip(self.states, self.rhs)]
+
+    def _repr_latex_(self) -> str:
+        rows = r" \\ ".join(
+            r"\dot{%s} &= %s" % (sp.latex(x), sp.latex(f)) for x, f in zip(self.states, self.rhs)
+        )
+        return r"$\begin{aligned}" + rows + r"\end{aligned}$"
+
+    def __repr__(self) -> str:
+        return f"FirstOrderSystem({self.name!r}, {self.size} states: {', '.join(map(str, self.states))})"
+
+    # ----------------------------------------------------------- transforms
+    def subs(self, values: Mapping) -> "FirstOrderSystem":
+        """Substitute parameter values (or expressions) everywhere; returns a new system."""
+        values = dict(values)
+        bad = set(values) - set(self.parameters)
+        if bad:
+            raise SymbolError(f"subs() only replaces parameters; not parameters: {sorted(map(str, bad))}")
+        params = tuple(p for p in self.parameters if p not in values)
+        return replace(
+            self,
+            rhs=self.rhs.subs(values),
+            parameters=params,
+            controls={k: sp.sympify(v).subs(values) for k, v in self.controls.items()},
+            cost=None if self.cost is None else sp.sympify(self.cost).subs(values),
+        )
+
+    def jacobian(self) -> sp.Matrix:
+        """∂f/∂x, symbolically."""
+        return self.rhs.jacobian(self.states)
+
+    def numeric(self, parameters: Mapping | None = None, inputs: Mapping | None = None) -> "NumericSystem":
+        """Compile to vectorised numpy callables (common subexpressions eliminated).
+
+        Parameters
+        ----------
+        parameters : mapping
+            A number for every symbol in :attr:`parameters`.
+        inputs : mapping
+            Constant numbers for the inputs, if the system has any.
+        """
+        values = _numeric_values(self.parameters, parameters, "parameters")
+        values.update(_numeric_values(self.inputs, inputs, "inputs"))
+        rhs = self.rhs.subs(values)
+        jac = rhs.jacobian(self.states)
+        extra = {}
+        if self.cost is not None:
+            extra["cost"] = sp.sympify(self.cost).subs(values)
+        controls = {k: sp.sympify(v).subs(values) for k, v in self.controls.items()}
+        return NumericSystem(self, rhs, jac, extra.get("cost"), controls)
+
+
+def _numeric_values(symbols: Sequence, given: Mapping | None, what: str) -> dict:
+    given = dict(given or {})
+    missing = [s for s in symbols if s not in given]
+    extra = [s for s in given if s not in symbols]
+    if missing:
+        raise SymbolError(f"numeric() needs values for the {what} {sorted(map(str, missing))}")
+    if extra:
+        raise SymbolError(f"numeric() got values for unknown {what} {sorted(map(str, extra))}")
+    out = {}
+    for k, v in given.items():
+        fv = float(v)
+        if not np.isfinite(fv):
+            raise ValueError(f"value for {k} is not finite: {v}")
+        out[k] = fv
+    return out
+
+
+def _lambdify_vector(args, exprs: Sequence[sp.Expr]) -> Callable:
+    """Lambdify a list of expressions with CSE; the result broadcasts constants."""
+    raw = sp.lambdify(args, list(exprs), modules="numpy", cse=True)
+
+    def f(*vals):
+        out = raw(*vals)
+        shape = np.broadcast(*vals).shape if vals else ()
+        return np.array([np.broadcast_to(np.asarray(o, dtype=float), shape) for o in out])
+
+    return f
+
+
+class NumericSystem:
+    """Numerical callables of a :class:`FirstOrderSystem` with parameters fixed.
+
+    ``f(t, x)`` and ``jac(t, x)`` accept x of shape (n,) for ``solve_ivp`` or
+    (n, k) for ``solve_bvp`` and return arrays of shape (n,)/(n, k) and
+    (n, n)/(n, n, k).
+    """
+
+    def __init__(self, system: FirstOrderSystem, rhs: sp.Matrix, jac: sp.Matrix, cost, controls: Mapping):
+        self.system = system
+        self.states = system.states
+        self.n = len(system.states)
+        self._f = _lambdify_vector(self.states, list(rhs))
+        self._jac = _lambdify_vector(self.states, list(jac))
+        self._cost = None if cost is None else _lambdify_vector(self.states, [cost])
+        self.control_names = tuple(controls)
+        self._controls = _lambdify_vector(self.states, list(controls.values())) if controls else None
+
+    def f(self, t, x):
+        x = np.asarray(x, dtype=float)
+        return self._f(*x)
+
+    def jac(self, t, x):
+        x = np.asarray(x, dtype=float)
+        J = self._jac(*x)
+        return J.reshape((self.n, self.n) + x.shape[1:])
+
+    def cost(self, x):
+        """Running cost at states x (shape (n,) or (n, k))."""
+        if self._cost is None:
+            raise ValueError("this system has no cost integrand")
+        return self._cost(*np.asarray(x, dtype=float))[0]
+
+    def controls(self, x):
+        """Controls at states x, shape (n_controls,) or (n_controls, k)."""
+        if self._controls is None:
+            return np.zeros((0,) + np.shape(x)[1:])
+        return self._controls(*np.asarray(x, dtype=float))
