@@ -11,9 +11,11 @@ from .basis import (
     QuasiBasis,
     check_transpositional_relation,
     hamel_coefficients,
+    identically_singular,
     simplify_expr,
     transpositional_residual,
 )
+from .classical import lagrange_dalembert
 from .errors import BHError, ConvergenceError, CostError, ShapeError, SingularError, SymbolError
 from .mechanics import (
     BHTerms,
@@ -23,7 +25,7 @@ from .mechanics import (
     quasi_forces,
     quasi_lagrangian,
 )
-from .system import FirstOrderSystem, NumericSystem
+from .system import FirstOrderSystem, MassMatrixNumericSystem, NumericSystem
 
 __all__ = [
     "QuasiBasis",
@@ -31,6 +33,8 @@ __all__ = [
     "transpositional_residual",
     "check_transpositional_relation",
     "simplify_expr",
+    "identically_singular",
+    "lagrange_dalembert",
     "boltzmann_hamel",
     "boltzmann_hamel_terms",
     "BHTerms",
@@ -39,6 +43,7 @@ __all__ = [
     "constrained_lagrangian",
     "FirstOrderSystem",
     "NumericSystem",
+    "MassMatrixNumericSystem",
     "BHError",
     "ShapeError",
     "SymbolError",

@@ -47,6 +47,7 @@ __all__ = [
     "transpositional_residual",
     "check_transpositional_relation",
     "simplify_expr",
+    "identically_singular",
 ]
 
 Simplifier = Callable[[sp.Expr], sp.Expr]
@@ -96,6 +97,30 @@ def simplify_expr(expr: sp.Expr) -> sp.Expr:
         return sp.simplify(expr)
     out = sp.factor_terms(num) / sp.factor_terms(den)
     return sp.factor_terms(sp.cancel(out)) if not out.has(*_TRIG) else out
+
+
+def identically_singular(M: sp.MatrixBase, samples: int = 3, seed: int = 0) -> bool:
+    """True if det M vanishes identically, judged at random points before any symbolic work.
+
+    A determinant that is nonzero at one random point is not identically zero, so the
+    expensive symbolic determinant is only needed when every sample is (numerically) zero.
+    """
+    M = sp.Matrix(M)
+    syms = sorted(M.free_symbols, key=str)
+    if not syms:
+        return sp.simplify(M.det()) == 0
+    import random
+
+    rng = random.Random(seed)
+    for _ in range(samples):
+        point = {s: sp.Float(rng.uniform(0.3, 1.3), 30) for s in syms}
+        try:
+            val = complex(M.subs(point).evalf(30).det())
+        except (TypeError, ValueError, ZeroDivisionError):
+            continue
+        if abs(val) > 1e-12:
+            return False
+    return simplify_expr(M.det()) == 0
 
 
 def _simplify_matrix(M: sp.MatrixBase, simplify: Simplifier) -> sp.Matrix:
@@ -304,7 +329,9 @@ class QuasiBasis:
     @cached_property
     def kinematics(self) -> sp.Matrix:
         """q̇ = Φ^i_S u^S over the free quasi-velocities only (eqs. 6, 11, 24)."""
-        return sp.Matrix([self._simplify(e) for e in self.Phi[:, self.m :] * sp.Matrix(self.u_free)])
+        # Explicit shapes: sp.Matrix([]) is 0×0, which would make the m = n case 0×0 instead of n×1.
+        uf = sp.Matrix(len(self.u_free), 1, list(self.u_free))
+        return sp.Matrix(self.n, 1, [self._simplify(e) for e in self.Phi[:, self.m :] * uf])
 
     # ------------------------------------------------------------ operations
     def check_invertible_at(self, point: Mapping) -> None:

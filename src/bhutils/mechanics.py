@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from .basis import QuasiBasis
+from .basis import QuasiBasis, identically_singular
 from .errors import ShapeError, SingularError
 from .system import FirstOrderSystem
 
@@ -89,7 +89,7 @@ def boltzmann_hamel_terms(
         rows_h.append(basis.simplify(h))
         rows_M.append([basis.simplify(basis.constrain(sp.diff(p[I], basis.u[J]))) for J in basis.free])
     M = sp.Matrix(rows_M) if rows_M else sp.zeros(0, 0)
-    if n - m and basis.simplify(M.det()) == 0:
+    if n - m and identically_singular(M):
         raise SingularError(
             "the Lagrangian is not regular in the free quasi-velocities: "
             f"det(∂²𝓛/∂u^I∂u^J) ≡ 0 for u^I = {list(uf)}"

@@ -18,7 +18,7 @@ import sympy as sp
 
 from .errors import ShapeError, SymbolError
 
-__all__ = ["FirstOrderSystem", "NumericSystem"]
+__all__ = ["FirstOrderSystem", "NumericSystem", "MassMatrixNumericSystem"]
 
 
 @dataclass(frozen=True)
@@ -48,6 +48,12 @@ class FirstOrderSystem:
         The configuration coordinates q among the states.
     info : dict
         Further facts (n, m, formulation) that chapters report.
+    mass : sympy.Matrix or None
+        Mass-matrix (descriptor) form, as sympy's ``KanesMethod.mass_matrix_full``:
+        ``mass · (ẋ, z) = rhs`` where z are ``algebraic`` unknowns (multipliers)
+        eliminated pointwise.  ``None`` means explicit, ẋ = rhs.
+    algebraic : tuple of Symbol
+        The algebraic unknowns z of the mass-matrix form.
     """
 
     states: tuple
@@ -61,12 +67,23 @@ class FirstOrderSystem:
     cost: Any = None
     coordinates: tuple = ()
     info: Mapping = field(default_factory=dict)
+    mass: Any = None
+    algebraic: tuple = ()
 
     def __post_init__(self):
         states = tuple(self.states)
         rhs = sp.Matrix(self.rhs)
-        if rhs.shape != (len(states), 1):
-            raise ShapeError(f"rhs must have one entry per state ({len(states)}); got shape {rhs.shape}")
+        k = len(states) + len(tuple(self.algebraic))
+        if rhs.shape != (k, 1):
+            raise ShapeError(f"rhs must have one entry per state and algebraic unknown ({k}); got shape {rhs.shape}")
+        if self.mass is not None:
+            mass = sp.Matrix(self.mass)
+            if mass.shape != (k, k):
+                raise ShapeError(f"mass must be {k}×{k}; got {mass.shape}")
+            object.__setattr__(self, "mass", mass)
+        elif self.algebraic:
+            raise ShapeError("algebraic unknowns need a mass matrix")
+        object.__setattr__(self, "algebraic", tuple(self.algebraic))
         if len(set(states)) != len(states):
             raise SymbolError("states must be distinct symbols")
         object.__setattr__(self, "states", states)
@@ -79,7 +96,7 @@ class FirstOrderSystem:
         object.__setattr__(self, "controls", dict(self.controls))
         object.__setattr__(self, "info", dict(self.info))
         allowed = set(states) | set(self.parameters) | set(self.inputs)
-        unknown = rhs.free_symbols - allowed
+        unknown = (rhs.free_symbols | (self.mass.free_symbols if self.mass is not None else set())) - allowed
         if unknown:
             raise SymbolError(
                 f"right-hand side mentions symbols that are not states, parameters or inputs: "
@@ -89,8 +106,13 @@ class FirstOrderSystem:
     # ----------------------------------------------------------------- views
     @property
     def size(self) -> int:
-        """The number of first-order equations."""
+        """The number of first-order differential equations (states)."""
         return len(self.states)
+
+    @property
+    def count(self) -> int:
+        """Equations the formulation carries: differential plus algebraic (e.g. 2n + m)."""
+        return len(self.states) + len(self.algebraic)
 
     def __len__(self) -> int:
         return self.size
@@ -130,13 +152,16 @@ class FirstOrderSystem:
         return replace(
             self,
             rhs=self.rhs.subs(values),
+            mass=None if self.mass is None else self.mass.subs(values),
             parameters=params,
             controls={k: sp.sympify(v).subs(values) for k, v in self.controls.items()},
             cost=None if self.cost is None else sp.sympify(self.cost).subs(values),
         )
 
     def jacobian(self) -> sp.Matrix:
-        """∂f/∂x, symbolically."""
+        """∂f/∂x, symbolically (explicit systems only)."""
+        if self.mass is not None:
+            raise ValueError("jacobian() needs an explicit system; this one is in mass-matrix form")
         return self.rhs.jacobian(self.states)
 
     def numeric(self, parameters: Mapping | None = None, inputs: Mapping | None = None) -> "NumericSystem":
@@ -152,12 +177,11 @@ class FirstOrderSystem:
         values = _numeric_values(self.parameters, parameters, "parameters")
         values.update(_numeric_values(self.inputs, inputs, "inputs"))
         rhs = self.rhs.subs(values)
-        jac = rhs.jacobian(self.states)
-        extra = {}
-        if self.cost is not None:
-            extra["cost"] = sp.sympify(self.cost).subs(values)
+        cost = None if self.cost is None else sp.sympify(self.cost).subs(values)
         controls = {k: sp.sympify(v).subs(values) for k, v in self.controls.items()}
-        return NumericSystem(self, rhs, jac, extra.get("cost"), controls)
+        if self.mass is None:
+            return NumericSystem(self, rhs, rhs.jacobian(self.states), cost, controls)
+        return MassMatrixNumericSystem(self, self.mass.subs(values), rhs, cost, controls)
 
 
 def _numeric_values(symbols: Sequence, given: Mapping | None, what: str) -> dict:
@@ -227,3 +251,50 @@ class NumericSystem:
         if self._controls is None:
             return np.zeros((0,) + np.shape(x)[1:])
         return self._controls(*np.asarray(x, dtype=float))
+
+
+class MassMatrixNumericSystem(NumericSystem):
+    """Numerical callables of a mass-matrix system M(x)(ẋ, z) = r(x).
+
+    ẋ is the first block of M⁻¹r, solved point by point; its Jacobian follows
+    from ∂(M⁻¹r)/∂x_k = M⁻¹(∂r/∂x_k − ∂M/∂x_k · M⁻¹r).
+    """
+
+    def __init__(self, system: FirstOrderSystem, mass: sp.Matrix, rhs: sp.Matrix, cost, controls: Mapping):
+        self.system = system
+        self.states = system.states
+        self.n = len(system.states)
+        self.k = mass.shape[0]
+        self._M = _lambdify_vector(self.states, list(mass))
+        self._r = _lambdify_vector(self.states, list(rhs))
+        self._dM = _lambdify_vector(self.states, list(sp.derive_by_array(sp.Array(mass), self.states).reshape(self.n * self.k * self.k)))
+        self._dr = _lambdify_vector(self.states, list(rhs.jacobian(self.states)))
+        self._cost = None if cost is None else _lambdify_vector(self.states, [cost])
+        self.control_names = tuple(controls)
+        self._controls = _lambdify_vector(self.states, list(controls.values())) if controls else None
+
+    def _solve(self, x):
+        x = np.asarray(x, dtype=float)
+        batch = x.shape[1:]
+        M = np.moveaxis(self._M(*x).reshape((self.k, self.k) + batch), (0, 1), (-2, -1))
+        r = np.moveaxis(self._r(*x).reshape((self.k,) + batch), 0, -1)
+        y = np.linalg.solve(M, r[..., None])[..., 0]
+        return x, batch, M, y
+
+    def f(self, t, x):
+        _, _, _, y = self._solve(x)
+        return np.moveaxis(y, -1, 0)[: self.n]
+
+    def algebraic(self, x):
+        """The algebraic unknowns z (e.g. the multipliers λ) at states x."""
+        _, _, _, y = self._solve(x)
+        return np.moveaxis(y, -1, 0)[self.n :]
+
+    def jac(self, t, x):
+        x, batch, M, y = self._solve(x)
+        # dM[k_state] has shape (k, k); Array.diff puts the differentiation index first.
+        dM = np.moveaxis(self._dM(*x).reshape((self.n, self.k, self.k) + batch), (0, 1, 2), (-3, -2, -1))
+        dr = np.moveaxis(self._dr(*x).reshape((self.k, self.n) + batch), (0, 1), (-2, -1))
+        rhs = dr - np.einsum("...sij,...j->...is", dM, y)
+        dy = np.linalg.solve(M, rhs)
+        return np.moveaxis(dy[..., : self.n, :], (-2, -1), (0, 1))
