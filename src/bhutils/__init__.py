@@ -16,6 +16,8 @@ from .basis import (
     transpositional_residual,
 )
 from .classical import lagrange_dalembert
+from .casadi_bridge import casadi_available, to_casadi
+from .optimal import kinematic_cost, kinematic_optimal_control
 from .errors import BHError, ConvergenceError, CostError, ShapeError, SingularError, SymbolError
 from .mechanics import (
     BHTerms,
@@ -35,6 +37,10 @@ __all__ = [
     "simplify_expr",
     "identically_singular",
     "lagrange_dalembert",
+    "kinematic_cost",
+    "kinematic_optimal_control",
+    "to_casadi",
+    "casadi_available",
     "boltzmann_hamel",
     "boltzmann_hamel_terms",
     "BHTerms",
