@@ -158,6 +158,15 @@ class FirstOrderSystem:
             cost=None if self.cost is None else sp.sympify(self.cost).subs(values),
         )
 
+    def time_derivative(self, expr):
+        """d/dt of an expression (or matrix) in the states along the flow: ∂expr/∂x · f(x)."""
+        if self.mass is not None:
+            raise ValueError("time_derivative() needs an explicit system; this one is in mass-matrix form")
+        expr = sp.sympify(expr)
+        if isinstance(expr, sp.MatrixBase):
+            return expr.applyfunc(self.time_derivative)
+        return sum((sp.diff(expr, x) * f for x, f in zip(self.states, self.rhs)), sp.Integer(0))
+
     def jacobian(self) -> sp.Matrix:
         """∂f/∂x, symbolically (explicit systems only)."""
         if self.mass is not None:

@@ -1,0 +1,534 @@
+"""Unit tests of bhutils.basis: Ψ, Φ, the Hamel coefficients and the transpositional relations (paper §2).
+
+The paper's printed values are typed in here as printed, with the paper's
+1-based labels; every Hamel coefficient is also recomputed independently of the
+library from the Lie bracket of the quasi-basis vector fields X_p = Φ^i_p ∂/∂q^i.
+"""
+
+from __future__ import annotations
+
+import sympy as sp
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from bhutils import (
+    QuasiBasis,
+    ShapeError,
+    SingularError,
+    SymbolError,
+    check_transpositional_relation,
+    hamel_coefficients,
+    transpositional_residual,
+)
+from bhutils import examples
+
+sin, cos, tan, cot, sec, csc = sp.sin, sp.cos, sp.tan, sp.cot, sp.sec, sp.csc
+
+# sympy is slow on trigonometric inverses and its cost is heavy-tailed (one random 3×3 Ψ once
+# took minutes in the library's γ simplification), so the random-Ψ tests run a fixed
+# pseudo-random sample (derandomize) of few examples; raise max_examples / drop derandomize
+# locally to explore further.
+PROPERTY = settings(
+    max_examples=12, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
+
+
+# --------------------------------------------------------------------- helpers
+def _half_angle(expr):
+    """Rewrite sin, cos, tan, ... of plain symbols as rational functions of t = tan(c/2).
+
+    This is an identity, so a rational result that cancels to 0 proves expr ≡ 0; it is far
+    faster than ``sympy.simplify`` on the trigonometric rational functions met here.
+    Returns None if some trigonometric argument is not a plain symbol."""
+    e = sp.sympify(expr)
+    e = e.replace(sp.tan, lambda a: sp.sin(a) / sp.cos(a)).replace(sp.cot, lambda a: sp.cos(a) / sp.sin(a))
+    e = e.replace(sp.sec, lambda a: 1 / sp.cos(a)).replace(sp.csc, lambda a: 1 / sp.sin(a))
+    e = sp.expand_trig(e)
+    sub = {}
+    for f in e.atoms(sp.sin, sp.cos):
+        c = f.args[0]
+        if not c.is_Symbol:
+            return None
+        t = sp.Dummy(f"t_{c}")
+        sub[sp.sin(c)] = 2 * t / (1 + t**2)
+        sub[sp.cos(c)] = (1 - t**2) / (1 + t**2)
+    return e.xreplace(sub)
+
+
+def is_zero(expr) -> bool:
+    """True iff expr is identically 0 (matrices: every entry); cheap exact rewrites first."""
+    if isinstance(expr, sp.MatrixBase):
+        return all(is_zero(e) for e in expr)
+    expr = sp.sympify(expr)
+    if expr == 0 or sp.cancel(sp.expand(expr)) == 0:
+        return True
+    rat = _half_angle(expr)
+    if rat is not None and sp.cancel(sp.together(rat)) == 0:
+        return True
+    return sp.simplify(expr) == 0
+
+
+def bracket_gamma(basis: QuasiBasis) -> list:
+    """γ^s_{pr} from the Lie bracket, independently of the library's formula.
+
+    With dθ^s = Ψ^s_i dq^i and X_p = Φ^i_p ∂_i one has dθ^s(X_r) = δ^s_r, so
+    dθ^s(X_p, X_r) = −dθ^s([X_p, X_r]); expanding dθ^s(X_p, X_r) gives
+    (∂Ψ^s_j/∂q^i − ∂Ψ^s_i/∂q^j) Φ^i_p Φ^j_r = −γ^s_{pr} with the paper's definition (§2.3).
+    Hence [X_p, X_r] = +γ^s_{pr} X_s, i.e. γ^s_{pr} = dθ^s([X_p, X_r]) = (Ψ [X_p, X_r])^s
+    (with [X, Y]^i = X^j ∂_j Y^i − Y^j ∂_j X^i).
+    """
+    q = sp.Matrix(basis.q)
+    Psi, Phi, n = basis.Psi, basis.Phi, basis.n
+    X = [Phi[:, k] for k in range(n)]
+    out = [[[None] * n for _ in range(n)] for _ in range(n)]
+    for p in range(n):
+        for r in range(n):
+            br = X[r].jacobian(q) * X[p] - X[p].jacobian(q) * X[r]
+            c = Psi * br
+            for s in range(n):
+                out[s][p][r] = c[s]
+    return out
+
+
+def paper_gamma_dict(basis: QuasiBasis, printed: dict) -> dict:
+    """Map {(s, p, r) in the paper's 1-based labels: value} to 0-based bhutils indices."""
+    idx = {lab: k for k, lab in enumerate(basis.labels)}
+    return {(idx[s], idx[p], idx[r]): v for (s, p, r), v in printed.items()}
+
+
+def assert_gamma_matches(basis: QuasiBasis, printed: dict) -> None:
+    """Every γ equals the printed value (zero where the paper lists none), both from
+    the library and from the Lie bracket."""
+    expected = paper_gamma_dict(basis, printed)
+    brk = bracket_gamma(basis)
+    n = basis.n
+    for s in range(n):
+        for p in range(n):
+            for r in range(n):
+                want = expected.get((s, p, r), 0)
+                got = basis.gamma[s, p, r]
+                assert is_zero(got - want), (basis.labels[s], basis.labels[p], basis.labels[r], got, want)
+                assert is_zero(brk[s][p][r] - want), (s, p, r, brk[s][p][r], want)
+
+
+# ------------------------------------------------------------ paper examples
+def test_heisenberg_psi_phi_gamma():
+    B = examples.heisenberg().basis
+    x, y, z = B.q
+    assert B.n == 3 and B.m == 1
+    assert B.Psi == sp.Matrix([[y, -x, -1], [1, 0, 0], [0, 1, 0]])
+    Phi_paper = sp.Matrix([[0, 1, 0], [0, 0, 1], [-1, y, -x]])
+    assert is_zero(B.Phi - Phi_paper)
+    # "The nonzero Hamel coefficients are γ¹₂₃ = −γ¹₃₂ = 2" (§4.2)
+    assert_gamma_matches(B, {(1, 2, 3): 2, (1, 3, 2): -2})
+
+
+def test_heisenberg_kinematics_and_z_erratum():
+    B = examples.heisenberg().basis
+    x, y, z = B.q
+    u1, u2, u3 = B.u
+    assert is_zero(B.kinematics - sp.Matrix([u2, u3, y * u2 - x * u3]))
+    # Erratum (§4.2): the paper prints ż = −u₂ + y u₂ − x u₃; the spurious −u₂ is wrong:
+    # ż = Φ³_J u^J = y u₂ − x u₃ (third row of the printed Φ, u₁ = 0).
+    printed_zdot = -u2 + y * u2 - x * u3
+    assert not is_zero(B.kinematics[2] - printed_zdot)
+    # and the constraint u¹ = yẋ − xẏ − ż vanishes along the kinematics
+    assert is_zero((B.Psi[0, :] * B.kinematics)[0])
+
+
+def test_vertical_disc_psi_phi_gamma():
+    B = examples.vertical_disc().basis
+    x, y, th, ph = B.q
+    assert B.n == 4 and B.m == 2
+    Psi_paper = sp.Matrix([[1, 0, -cos(ph), 0], [0, 1, -sin(ph), 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    Phi_paper = sp.Matrix([[1, 0, cos(ph), 0], [0, 1, sin(ph), 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    assert B.Psi == Psi_paper
+    assert is_zero(B.Phi - Phi_paper)
+    # "γ¹₃₄ = sin φ = −γ¹₄₃ and γ²₃₄ = −cos φ = −γ²₄₃" (§4.3)
+    assert_gamma_matches(
+        B, {(1, 3, 4): sin(ph), (1, 4, 3): -sin(ph), (2, 3, 4): -cos(ph), (2, 4, 3): cos(ph)}
+    )
+    u3, u4 = B.u_free
+    assert is_zero(B.kinematics - sp.Matrix([cos(ph) * u3, sin(ph) * u3, u3, u4]))
+
+
+@pytest.fixture(scope="module")
+def falling():
+    return examples.falling_disc()
+
+
+def test_falling_disc_labels(falling):
+    B = falling.basis
+    assert B.labels == (4, 5, 1, 2, 3)
+    assert B.n == 5 and B.m == 2
+    assert [str(u) for u in B.u] == ["u_4", "u_5", "u_1", "u_2", "u_3"]
+    assert [str(u) for u in B.u_free] == ["u_1", "u_2", "u_3"]
+
+
+def test_falling_disc_psi_phi(falling):
+    B = falling.basis
+    ph, th, ps, x, y = B.q
+    r = B.parameters[0]
+    # Ψ and Φ as printed in §4.4, rows/columns in the paper's order u₁..u₅.
+    Psi_paper = sp.Matrix(
+        [
+            [sin(th), 0, 0, 0, 0],
+            [0, 1, 0, 0, 0],
+            [cos(th), 0, 1, 0, 0],
+            [0, 0, r * cos(ph), 1, 0],
+            [0, 0, r * sin(ph), 0, 1],
+        ]
+    )
+    Phi_paper = sp.Matrix(
+        [
+            [csc(th), 0, 0, 0, 0],
+            [0, 1, 0, 0, 0],
+            [-cot(th), 0, 1, 0, 0],
+            [r * cos(ph) * cot(th), 0, -r * cos(ph), 1, 0],
+            [r * sin(ph) * cot(th), 0, -r * sin(ph), 0, 1],
+        ]
+    )
+    order = [lab - 1 for lab in B.labels]  # bhutils row k is the paper's row labels[k]
+    assert B.Psi == Psi_paper.extract(order, list(range(5)))
+    # Ψ's rows are reordered, so Φ = Ψ⁻¹ has its COLUMNS reordered.
+    assert is_zero(B.Phi - Phi_paper.extract(list(range(5)), order))
+    assert is_zero(Psi_paper * Phi_paper - sp.eye(5))
+
+
+def test_falling_disc_gamma(falling):
+    B = falling.basis
+    ph, th = B.q[:2]
+    r = B.parameters[0]
+    # "γ¹₂₁ = −cot θ = −γ¹₁₂, γ³₂₁ = 1 = −γ³₁₂, γ⁴₁₃ = r sin φ csc θ = −γ⁴₃₁,
+    #  γ⁵₁₃ = −r cos φ csc θ = −γ⁵₃₁" (§4.4), in the paper's labels.
+    printed = {
+        (1, 2, 1): -cot(th),
+        (1, 1, 2): cot(th),
+        (3, 2, 1): 1,
+        (3, 1, 2): -1,
+        (4, 1, 3): r * sin(ph) * csc(th),
+        (4, 3, 1): -r * sin(ph) * csc(th),
+        (5, 1, 3): -r * cos(ph) * csc(th),
+        (5, 3, 1): r * cos(ph) * csc(th),
+    }
+    assert_gamma_matches(B, printed)
+
+
+def test_falling_disc_kinematics_and_xdot_erratum(falling):
+    B = falling.basis
+    ph, th, ps, x, y = B.q
+    r = B.parameters[0]
+    u1, u2, u3 = B.u_free
+    # §4.4 kinematic equations, as printed except ẋ (see below).
+    paper = sp.Matrix(
+        [
+            csc(th) * u1,
+            u2,
+            -cot(th) * u1 + u3,
+            r * cos(ph) * cot(th) * u1 - r * cos(ph) * u3,
+            r * sin(ph) * cot(th) * u1 - r * sin(ph) * u3,
+        ]
+    )
+    assert is_zero(B.kinematics - paper)
+    # Erratum (§4.4): the paper prints ẋ = r cos φ cos θ u₁ − r cos φ u₃; its own Φ
+    # (row 4: r cos φ cot θ, 0, −r cos φ, 1, 0) gives cot θ, not cos θ.
+    printed_xdot = r * cos(ph) * cos(th) * u1 - r * cos(ph) * u3
+    assert not is_zero(B.kinematics[3] - printed_xdot)
+    # The rolling constraints ẋ + rψ̇ cos φ = ẏ + rψ̇ sin φ = 0 hold along the kinematics.
+    assert is_zero(B.Psi[: B.m, :] * B.kinematics)
+
+
+def test_rigid_body_psi_phi_gamma():
+    B = examples.rigid_body().basis
+    ps, th, ph = B.q
+    assert B.n == 3 and B.m == 0
+    Psi_paper = sp.Matrix(
+        [[-sin(th), 0, 1], [cos(th) * sin(ph), cos(ph), 0], [cos(th) * cos(ph), -sin(ph), 0]]
+    )
+    Phi_paper = sp.Matrix(
+        [
+            [0, sec(th) * sin(ph), sec(th) * cos(ph)],
+            [0, cos(ph), -sin(ph)],
+            [1, tan(th) * sin(ph), tan(th) * cos(ph)],
+        ]
+    )
+    assert B.Psi == Psi_paper
+    assert is_zero(B.Phi - Phi_paper)
+    # "γ¹₂₃ = 1, γ²₁₃ = −1, γ³₁₂ = 1, γ¹₃₂ = −1, γ²₃₁ = 1, γ³₂₁ = −1" (§5.3), i.e. γ^i_{jk} = ε_ijk.
+    printed = {(1, 2, 3): 1, (2, 1, 3): -1, (3, 1, 2): 1, (1, 3, 2): -1, (2, 3, 1): 1, (3, 2, 1): -1}
+    assert_gamma_matches(B, printed)
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                assert B.gamma[i, j, k] == sp.LeviCivita(i, j, k)
+    # kinematic relations eqs. (23)–(25)
+    u1, u2, u3 = B.u
+    eq23_25 = sp.Matrix(
+        [
+            sec(th) * sin(ph) * u2 + sec(th) * cos(ph) * u3,
+            cos(ph) * u2 - sin(ph) * u3,
+            u1 + tan(th) * sin(ph) * u2 + tan(th) * cos(ph) * u3,
+        ]
+    )
+    assert is_zero(B.kinematics - eq23_25)
+
+
+def test_rigid_body_quasi_velocities_are_body_angular_velocity():
+    """u = Ψq̇ are the body components of the angular velocity ω (the paper's §5.3 says
+    'angular momentum'; it is the angular velocity).  Check against R = R_z(ψ)R_y(θ)R_x(φ),
+    [ω]_× = Rᵀ Ṙ, at random numerical states."""
+    import random
+
+    B = examples.rigid_body().basis
+    q, qd = B.q, B.qdot
+    R = sp.rot_axis3(-q[0]) * sp.rot_axis2(-q[1]) * sp.rot_axis1(-q[2])  # active rotations
+    Rdot = sum((R.diff(c) * v for c, v in zip(q, qd)), sp.zeros(3, 3))
+    W = R.T * Rdot
+    omega = sp.Matrix([W[2, 1], W[0, 2], W[1, 0]])
+    u = B.Psi * sp.Matrix(qd)
+    rng = random.Random(7)
+    for _ in range(5):
+        point = {s: rng.uniform(-1.2, 1.2) for s in q + qd}
+        assert abs(W.subs(point) + W.T.subs(point)).norm() < 1e-12  # skew
+        assert (omega - u).subs(point).norm() < 1e-12
+
+
+@pytest.mark.parametrize("make", [examples.heisenberg, examples.vertical_disc, examples.rigid_body])
+def test_transpositional_relation_examples(make):
+    B = make().basis
+    assert check_transpositional_relation(B)
+    assert check_transpositional_relation(B, continuous=False)
+
+
+def test_transpositional_relation_can_fail():
+    """A negative control: with the wrong sign of γ the relation must not hold."""
+    B = examples.heisenberg().basis
+    B.__dict__["gamma"] = -B.gamma  # override the cached property on this instance only
+    assert not check_transpositional_relation(B)
+    res = transpositional_residual(B)
+    assert res[0] != 0 and res[1] == 0 and res[2] == 0
+
+
+def test_hamel_coefficients_function_matches_basis():
+    B = examples.vertical_disc().basis
+    G = hamel_coefficients(B.Psi, B.q)
+    assert G.shape == (4, 4, 4)
+    assert all(is_zero(a - b) for a, b in zip(sp.flatten(G), sp.flatten(B.gamma)))
+
+
+# ---------------------------------------------------------- property tests
+X, Y, Z = sp.symbols("x y z", real=True)
+COORDS = (X, Y, Z)
+
+
+def _terms(q):
+    """Small functions of q that vanish at q = 0."""
+    out = []
+    for c in q:
+        out += [c, sin(c), 1 - cos(c), c**2]
+    out += [a * b for i, a in enumerate(q) for b in q[i + 1 :]]
+    return out
+
+
+@st.composite
+def random_basis(draw):
+    n = draw(st.sampled_from([2, 3]))
+    q = COORDS[:n]
+    terms = _terms(q)
+    # Entries vanish at q = 0 apart from a non-zero diagonal shift, so det Ψ(0) ≠ 0 and Ψ is
+    # (symbolically) invertible.  Keep it sparse (each row: its diagonal entry, perhaps plus a
+    # term, and at most one off-diagonal term): sympy is slow on dense trigonometric inverses.
+    rows = []
+    for i in range(n):
+        row = [sp.Integer(0)] * n
+        row[i] = sp.Integer(draw(st.sampled_from([1, -1, 2, 3])))
+        if draw(st.booleans()):
+            row[i] += draw(st.integers(-2, 2)) * draw(st.sampled_from(terms))
+        j = draw(st.integers(0, n - 1))
+        if j != i:
+            row[j] += draw(st.integers(-2, 2)) * draw(st.sampled_from(terms))
+        rows.append(row)
+    m = draw(st.integers(0, n))
+    return QuasiBasis(q, rows, m)
+
+
+@PROPERTY
+@given(random_basis())
+def test_random_psi_phi_inverse(B):
+    assert is_zero(B.Psi * B.Phi - sp.eye(B.n))
+    assert is_zero(B.Phi * B.Psi - sp.eye(B.n))
+
+
+@PROPERTY
+@given(random_basis())
+def test_random_gamma_antisymmetric_and_bracket(B):
+    brk = bracket_gamma(B)
+    n = B.n
+    for s in range(n):
+        for p in range(n):
+            assert B.gamma[s, p, p] == 0
+            for r in range(n):
+                assert is_zero(B.gamma[s, p, r] + B.gamma[s, r, p])
+                assert is_zero(B.gamma[s, p, r] - brk[s][p][r])
+
+
+@settings(PROPERTY, max_examples=6)  # the residual is simplified with sympy.simplify: slowest
+@given(random_basis())
+def test_random_first_transpositional_relation(B):
+    assert check_transpositional_relation(B)
+
+
+@settings(max_examples=10, deadline=None)
+@given(
+    st.lists(st.integers(-2, 2), min_size=2, max_size=2),
+    st.sampled_from([sp.sin, sp.exp, lambda v: v**3]),
+)
+def test_holonomic_basis_has_no_hamel_coefficients(coeffs, fun):
+    """Ψ = ∂(new coordinates)/∂q is the Jacobian of a coordinate change: dθ^j are exact, γ ≡ 0."""
+    a, b = coeffs
+    new = sp.Matrix([X + a * fun(Y), Y + b * X**2])
+    Psi = new.jacobian([X, Y])
+    if sp.simplify(Psi.det()) == 0:
+        return
+    B = QuasiBasis([X, Y], Psi, 1)
+    assert all(is_zero(g) for g in sp.flatten(B.gamma))
+
+
+# -------------------------------------------------------- d/dθ, to_quasi, to_ordinary
+def test_d_dtheta_heisenberg_by_hand():
+    B = examples.heisenberg().basis
+    x, y, z = B.q
+    f = x * z + y**2
+    # ∂/∂θ¹ = −∂_z, ∂/∂θ² = ∂_x + y ∂_z, ∂/∂θ³ = ∂_y − x ∂_z (columns of Φ).
+    hand = sp.Matrix([-x, z + y * x, 2 * y - x * x])
+    assert is_zero(B.d_dtheta(f) - hand)
+
+
+def _random_poly(draw, vars_, coeff_funcs):
+    expr = sp.Integer(0)
+    for v in vars_:
+        for w in vars_:
+            if draw(st.booleans()):
+                expr += draw(st.integers(-3, 3)) * draw(st.sampled_from(coeff_funcs)) * v * w
+        if draw(st.booleans()):
+            expr += draw(st.integers(-3, 3)) * v
+    return expr + draw(st.sampled_from(coeff_funcs))
+
+
+_BASES: dict = {}
+
+
+def _basis(which):
+    if which not in _BASES:
+        make = {"rigid": examples.rigid_body, "falling": examples.falling_disc, "heisenberg": examples.heisenberg}
+        _BASES[which] = make[which]().basis
+    return _BASES[which]
+
+
+@settings(max_examples=6, deadline=None)
+@given(st.data(), st.sampled_from(["rigid", "falling", "heisenberg"]))
+def test_to_quasi_to_ordinary_round_trip(data, which):
+    B = _basis(which)
+    coeffs = [sp.Integer(1), sin(B.q[1]), cos(B.q[0]), B.q[-1]]
+    e_q = _random_poly(data.draw, B.qdot, coeffs)
+    assert is_zero(B.to_ordinary(B.to_quasi(e_q)) - e_q)
+    assert not (B.to_quasi(e_q).free_symbols & set(B.qdot))
+    e_u = _random_poly(data.draw, B.u, coeffs)
+    assert is_zero(B.to_quasi(B.to_ordinary(e_u)) - e_u)
+    assert not (B.to_ordinary(e_u).free_symbols & set(B.u))
+
+
+def test_to_quasi_by_hand():
+    B = examples.heisenberg().basis
+    x, y, z = B.q
+    xd, yd, zd = B.qdot
+    u1, u2, u3 = B.u
+    # q̇ = Φu: ẋ = u₂, ẏ = u₃, ż = −u₁ + y u₂ − x u₃
+    assert sp.expand(B.to_quasi(zd) - (-u1 + y * u2 - x * u3)) == 0
+    assert sp.expand(B.to_ordinary(u1) - (y * xd - x * yd - zd)) == 0
+    assert B.constrain(u1 + u2 + B.a[0] + B.jerk[0] + B.a[1]) == u2 + B.a[1]
+
+
+# ------------------------------------------------------------------ bad input
+x_, y_ = sp.symbols("x_ y_")
+
+
+def test_nonsquare_psi():
+    with pytest.raises(ShapeError, match="square"):
+        QuasiBasis([x_, y_], [[1, 0, 0], [0, 1, 0]], 0)
+    with pytest.raises(ShapeError, match="square"):
+        QuasiBasis([x_, y_], [[1, 0, 0], [0, 1, 0], [0, 0, 1]], 0)
+
+
+def test_singular_psi_symbolically():
+    # second row = x × first row: dependent rows, det ≡ 0
+    with pytest.raises(SingularError, match="singular"):
+        QuasiBasis([x_, y_], [[1, y_], [x_, x_ * y_]], 1)
+    with pytest.raises(SingularError, match="singular"):
+        QuasiBasis([x_, y_], [[sin(x_) ** 2, 1], [1 - cos(x_) ** 2, 1]], 0)
+
+
+def test_singular_psi_at_point():
+    Psi = [[sin(x_), 0], [0, 1]]
+    QuasiBasis([x_, y_], Psi, 0, point={x_: 1, y_: 0})  # fine away from x = 0
+    with pytest.raises(SingularError, match="singular at the point"):
+        QuasiBasis([x_, y_], Psi, 0, point={x_: 0, y_: 0})
+    with pytest.raises(SingularError, match="singular at the point"):
+        QuasiBasis([x_, y_], Psi, 0, point={x_: sp.pi, y_: 0})
+    with pytest.raises(SymbolError, match="lacks values"):
+        QuasiBasis([x_, y_], Psi, 0, point={x_: 1})
+
+
+@pytest.mark.parametrize("m", [-1, 3, 1.0, 1.5, "1", True, None])
+def test_bad_number_of_constraints(m):
+    with pytest.raises(ShapeError, match="n_constraints"):
+        QuasiBasis([x_, y_], sp.eye(2), m)
+
+
+@pytest.mark.parametrize("m", [0, 1, 2])
+def test_good_number_of_constraints(m):
+    B = QuasiBasis([x_, y_], sp.eye(2), m)
+    assert B.m == m and len(B.u_free) == 2 - m and len(B.mu) == m
+    assert list(B.free) == list(range(m, 2)) and list(B.constrained) == list(range(m))
+
+
+@pytest.mark.parametrize(
+    "coords, match",
+    [
+        ([x_, x_], "distinct"),
+        (["x", y_], "Symbols"),
+        ([x_, 3], "Symbols"),
+        ([x_ + y_, y_], "Symbols"),
+        ("xy", "sequence"),
+        (x_, "sequence"),
+        ([], "empty"),
+    ],
+)
+def test_bad_coordinates(coords, match):
+    with pytest.raises(SymbolError, match=match):
+        QuasiBasis(coords, sp.eye(2), 0)
+
+
+def test_psi_with_undeclared_symbol():
+    kappa = sp.Symbol("kappa")
+    with pytest.raises(SymbolError, match="kappa"):
+        QuasiBasis([x_, y_], [[1, kappa], [0, 1]], 0)
+    # declared as a parameter it is fine
+    B = QuasiBasis([x_, y_], [[1, kappa], [0, 1]], 0, parameters=[kappa])
+    assert B.parameters == (kappa,)
+
+
+def test_parameter_clashes():
+    with pytest.raises(SymbolError, match="both"):
+        QuasiBasis([x_, y_], sp.eye(2), 0, parameters=[x_])
+    with pytest.raises(SymbolError, match="Symbols"):
+        QuasiBasis([x_, y_], sp.eye(2), 0, parameters=["r"])
+    with pytest.raises(SymbolError, match="clash"):
+        QuasiBasis([sp.Symbol("u_1"), y_], sp.eye(2), 0)
+
+
+def test_bad_labels():
+    with pytest.raises(ShapeError, match="labels"):
+        QuasiBasis([x_, y_], sp.eye(2), 0, labels=(1, 1))
+    with pytest.raises(ShapeError, match="labels"):
+        QuasiBasis([x_, y_], sp.eye(2), 0, labels=(1, 2, 3))
