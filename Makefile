@@ -94,7 +94,7 @@ test-unit: $(STAMP)
 # tests/conftest.py is loaded as a plugin: it teaches nbval to read the
 # chapters' MyST Markdown through jupytext.
 test-chapters: $(KERNEL)
-	$(PY) -m pytest -p tests.conftest --nbval-lax chapters/
+	$(PY) -m pytest -p tests.conftest --nbval-lax chapters/ book/errata.md
 
 test-browser: $(STAMP) browser-deps
 	BH_BROWSER_CHECK=1 $(PY) -m pytest tests/browser

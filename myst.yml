@@ -28,5 +28,7 @@ project:
   toc:
     - file: book/index.md
     - file: chapters/01-quasi-velocities.md
+    - file: chapters/02-boltzmann-hamel.md
+    - file: book/errata.md
     - file: book/api.md
     - file: book/bibliography.md

@@ -149,6 +149,9 @@ class FirstOrderSystem:
         if bad:
             raise SymbolError(f"subs() only replaces parameters; not parameters: {sorted(map(str, bad))}")
         params = tuple(p for p in self.parameters if p not in values)
+        # Values may be expressions in new symbols (I_xx = I_yy = I_zz = I): those become parameters.
+        introduced = set().union(*[sp.sympify(v).free_symbols for v in values.values()]) if values else set()
+        params += tuple(sorted(introduced - set(params) - set(self.states) - set(self.inputs), key=str))
         return replace(
             self,
             rhs=self.rhs.subs(values),
