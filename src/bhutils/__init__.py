@@ -18,6 +18,10 @@ from .basis import (
 from .classical import lagrange_dalembert
 from .casadi_bridge import casadi_available, to_casadi
 from .optimal import kinematic_cost, kinematic_optimal_control
+from .solution import Solution
+from .bvp import DEFAULT_STARTS, VERIFY_TOL, CompiledProblem, build_solution, solve, verify
+from .bvp import compile as compile_problem
+from .plotting import plot_solution
 from .errors import BHError, ConvergenceError, CostError, ShapeError, SingularError, SymbolError
 from .mechanics import (
     BHTerms,
@@ -40,6 +44,15 @@ __all__ = [
     "kinematic_cost",
     "kinematic_optimal_control",
     "to_casadi",
+    "solve",
+    "compile_problem",
+    "verify",
+    "build_solution",
+    "CompiledProblem",
+    "Solution",
+    "plot_solution",
+    "DEFAULT_STARTS",
+    "VERIFY_TOL",
     "casadi_available",
     "boltzmann_hamel",
     "boltzmann_hamel_terms",

@@ -172,8 +172,9 @@ def falling_disc(dynamic: bool = False) -> Example:
     C axial moment of inertia), in ordinary velocities.  Kinematic cost
     ½(u₁² + u₂² + u₃²).  Default problem (r = 1): from upright at the origin,
     (φ, θ, ψ, x, y) = (0, π/2, 0, 0, 0), to (π/2, π/2, −π/2, 1, 1) in T = 1: a
-    quarter turn of heading while rolling a quarter revolution, which an upright
-    disc achieves exactly by rolling along a quarter circle of radius 2/π.
+    quarter turn of heading while rolling a quarter revolution (arc length rπ/2),
+    which an upright disc achieves by rolling along a quarter circle of radius 1
+    centred at (0, 1).
     """
     ph, th, ps, x, y = sp.symbols("phi theta psi x y", real=True)
     r, mass, g, A, C = sp.symbols("r m g A C", positive=True)

@@ -1,0 +1,1154 @@
+"""Two-point boundary-value solver for the optimal-control necessary conditions.
+
+The Boltzmann–Hamel optimal-control equations (Theorems 1 and 2) and the
+classical multiplier forms are first-order systems ẋ = f(x) in which some
+states are prescribed at t = 0 and t = T (the coordinates, and for dynamic
+problems the free quasi-velocities); the others (quasi-velocities,
+multipliers μ, costates) are unknown at both ends.  :func:`solve` finds such
+extremals.
+
+Indirect method (default, ``method="indirect"``)
+    Multiple shooting: [0, T] is cut into ``segments`` pieces; on each the
+    right-hand side (translated once from sympy to CasADi) is integrated by a
+    fixed-step explicit Runge–Kutta method of order 8 (the Dormand–Prince
+    8(5,3) tableau), unrolled into one CasADi expression whose exact Jacobian
+    CasADi differentiates.  The unknowns are the states at the segment nodes;
+    the equations are the boundary conditions and the continuity of the
+    segments.  They are solved by a damped Newton method with rank-revealing
+    least-squares steps (the Heisenberg extremals come in a one-parameter
+    family, so the Jacobian is singular at the solution) and a
+    Levenberg–Marquardt fallback.  After convergence the step is halved on
+    each segment once to estimate the integration error; the mesh is refined
+    until that estimate is below ``tol / 10``.  The cost ∫ C dt is integrated
+    with the states by the same order-8 method.
+
+Starting guesses (``guess=None``)
+    Coordinates: a smooth blend from ``start`` to ``end`` plus a random smooth
+    perturbation (deterministic given ``seed``).  The other states are then
+    recovered layer by layer by pointwise least squares on the equations
+    themselves: a state whose equation involves unknown states fixes them
+    from its finite-difference derivative (q̇ = Φu gives u; u̇ = a gives a;
+    eq. 9 or 13 gives the multipliers μ).  ``starts`` diverse perturbations are
+    tried and the cheapest converged extremal is returned; the distinct ones
+    are listed in ``Solution.extremals``.
+
+Singular starts
+    At the straight-line Heisenberg guess (u ≡ 0, μ = 0) z(T) is insensitive
+    to every unknown, so the Newton equation J δ = −r has no solution.  This is
+    what :func:`solve` detects as "the necessary conditions are singular at the
+    start": the least-squares Newton step leaves more than 10⁻⁶ of the residual
+    unexplained at the first iteration.  Such a start is re-drawn with a
+    larger perturbation (``on_singular="perturb"``, the default) or reported
+    with :class:`~bhutils.errors.SingularError` (``on_singular="raise"``).
+
+Verification
+    :func:`verify` re-integrates the solution from its initial state with
+    ``solve_ivp`` (DOP853, rtol 1e-11, atol 1e-12) and compares the end state
+    with ``end`` and the whole trajectory with the solver's one.
+
+``method="solve_bvp"`` is a reference path through :func:`scipy.integrate.solve_bvp`
+with the analytic Jacobian; ``method="direct"`` delegates to
+:func:`bhutils.direct.solve_direct`.
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import sympy as sp
+
+from .errors import BHError, ConvergenceError, ShapeError, SingularError, SymbolError
+from .solution import Solution
+from .system import FirstOrderSystem
+
+__all__ = ["solve", "compile", "verify", "build_solution", "CompiledProblem", "Solution",
+           "VERIFY_TOL", "DEFAULT_STARTS"]
+
+#: Terminal mismatch of the re-integration below which a solution counts as verified.
+VERIFY_TOL = 1e-6
+#: Number of diverse starts used when ``starts`` is not given.
+DEFAULT_STARTS = 6
+
+_DEBUG = False
+_RTOL_VERIFY = 1e-11
+_ATOL_VERIFY = 1e-12
+
+
+# ----------------------------------------------------------------------------- compilation
+def _rk8_tableau():
+    from scipy.integrate._ivp import dop853_coefficients as d
+
+    s = d.N_STAGES
+    return np.asarray(d.A[:s, :s], dtype=float), np.asarray(d.B[:s], dtype=float)
+
+
+class CompiledProblem:
+    """A system translated to CasADi once, with its parameter values bound.
+
+    Built by :func:`compile`; pass it to :func:`solve` instead of the system to
+    reuse the compiled functions (the translation is also cached per system).
+    """
+
+    def __init__(self, system: FirstOrderSystem, parameters: Mapping | None = None, _core=None):
+        self.system = system
+        self.core = _core if _core is not None else _core_for(system)
+        self.parameters = _parameter_values(system, parameters)
+        self.p = np.array([self.parameters[s] for s in system.parameters], dtype=float)
+
+    @property
+    def states(self):
+        return self.system.states
+
+    @property
+    def n(self):
+        return len(self.system.states)
+
+    def __repr__(self):
+        return f"CompiledProblem({self.system!r}, parameters={ {str(k): v for k, v in self.parameters.items()} })"
+
+
+class _Core:
+    """Parameter-independent CasADi functions of one system (cached per system)."""
+
+    def __init__(self, system: FirstOrderSystem):
+        import casadi as ca
+
+        from .casadi_bridge import to_casadi
+
+        if system.inputs:
+            raise SymbolError(
+                f"the system has exogenous inputs {sorted(map(str, system.inputs))}; "
+                "substitute them (or make them states) before solving a two-point problem"
+            )
+        self.ca = ca
+        self.system = system
+        states, params = list(system.states), list(system.parameters)
+        n, npar = len(states), len(params)
+        self.n = n
+        x = ca.SX.sym("x", n)
+        p = ca.SX.sym("p", npar)
+        args = [states, params]
+        if system.mass is None:
+            f = to_casadi(list(system.rhs), args, "rhs")(x, p)
+            z = ca.SX(0, 1)
+            alg = []
+        else:
+            k = system.mass.shape[0]
+            Mf = to_casadi(list(system.mass), args, "mass")(x, p)
+            rf = to_casadi(list(system.rhs), args, "r")(x, p)
+            Mm = ca.reshape(Mf, k, k).T  # sympy lists row by row
+            y = ca.solve(Mm, rf)
+            f, z = y[:n], y[n:]
+            alg = list(system.algebraic)
+        cost = system.cost
+        c = to_casadi([sp.sympify(cost)], [states + alg, params], "cost")(ca.vertcat(x, z), p) if cost is not None else ca.SX(0)
+        names = list(system.controls)
+        if names:
+            u = to_casadi([sp.sympify(e) for e in system.controls.values()], [states + alg, params], "controls")(ca.vertcat(x, z), p)
+        else:
+            u = ca.SX(0, 1)
+        self.control_names = tuple(names)
+        self.has_cost = cost is not None
+        self.x, self.p = x, p
+        self.f_expr, self.c_expr = f, c
+        self.F = ca.Function("F", [x, p], [f])
+        self.Faug = ca.Function("Faug", [x, p], [ca.vertcat(f, c)])
+        Jf = ca.jacobian(f, x)
+        self.FJ = ca.Function("FJ", [x, p], [f, Jf])
+        self.FdF = ca.Function("FdF", [x, p], [f, ca.mtimes(Jf, f)])
+        self.out = ca.Function("out", [x, p], [u, c])
+        self._seg: dict = {}
+        self._maps: dict = {}
+        self.deps = self._dependencies()
+
+    def _dependencies(self) -> list[set]:
+        s = self.system
+        index = {x: i for i, x in enumerate(s.states)}
+        if s.mass is not None:
+            every = set(range(self.n))
+            return [every - {i} if False else every for i in range(self.n)]
+        return [{index[v] for v in e.free_symbols if v in index} for e in s.rhs]
+
+    def segment(self, K: int) -> dict:
+        """Unrolled K-step RK8 map of one segment, with and without the Jacobian."""
+        if K in self._seg:
+            return self._seg[K]
+        ca = self.ca
+        A, B = _rk8_tableau()
+        x0 = ca.SX.sym("x0", self.n)
+        h = ca.SX.sym("h")
+        p = self.p
+        xa = ca.vertcat(x0, ca.SX(0))
+        traj = [xa]
+        stages = len(B)
+        for _ in range(K):
+            ks = []
+            for i in range(stages):
+                xi = xa
+                for j in range(i):
+                    if A[i, j] != 0.0:
+                        xi = xi + (h * A[i, j]) * ks[j]
+                ks.append(self.Faug(xi[: self.n], p))
+            incr = 0
+            for i in range(stages):
+                if B[i] != 0.0:
+                    incr = incr + B[i] * ks[i]
+            xa = xa + h * incr
+            traj.append(xa)
+        xe, ce = xa[: self.n], xa[self.n]
+        X = ca.horzcat(*traj)
+        fns = {
+            "end": ca.Function(f"seg{K}", [x0, p, h], [xe, ce]),
+            "endjac": ca.Function(f"segjac{K}", [x0, p, h], [xe, ca.jacobian(xe, x0), ce]),
+            "traj": ca.Function(f"traj{K}", [x0, p, h], [X[: self.n, :], X[self.n, :]]),
+        }
+        self._seg[K] = fns
+        return fns
+
+    def mapped(self, K: int, M: int, what: str):
+        key = (K, M, what)
+        if key not in self._maps:
+            self._maps[key] = self.segment(K)[what].map(M)
+        return self._maps[key]
+
+    def fmap(self, what: str, k: int):
+        key = ("f", what, k)
+        if key not in self._maps:
+            self._maps[key] = getattr(self, what).map(k)
+        return self._maps[key]
+
+
+_CORES: dict[int, tuple] = {}
+
+
+def _core_for(system: FirstOrderSystem) -> _Core:
+    hit = _CORES.get(id(system))
+    if hit is not None and hit[0]() is system:
+        return hit[1]
+    core = _Core(system)
+    key = id(system)
+    _CORES[key] = (weakref.ref(system), core)
+    weakref.finalize(system, _CORES.pop, key, None)
+    return core
+
+
+def _system_of(problem) -> FirstOrderSystem:
+    if isinstance(problem, CompiledProblem):
+        return problem.system
+    if isinstance(problem, FirstOrderSystem):
+        return problem
+    sys_ = getattr(problem, "system", None)
+    if isinstance(sys_, FirstOrderSystem):
+        return sys_
+    raise TypeError(f"expected a FirstOrderSystem (or an object with .system); got {type(problem).__name__}")
+
+
+def _parameter_values(system: FirstOrderSystem, parameters: Mapping | None) -> dict:
+    given = dict(parameters or {})
+    byname = {str(s): s for s in system.parameters}
+    values = {}
+    unknown = []
+    for k, v in given.items():
+        sym = k if k in system.parameters else byname.get(str(k))
+        if sym is None:
+            unknown.append(str(k))
+            continue
+        fv = float(v)
+        if not np.isfinite(fv):
+            raise BHError(f"the value of the parameter {sym} is not finite: {v}")
+        values[sym] = fv
+    if unknown:
+        raise SymbolError(f"values given for symbols that are not parameters of the system: {sorted(unknown)}")
+    missing = [s for s in system.parameters if s not in values]
+    if missing:
+        raise SymbolError(
+            f"the system has parameters without values: {sorted(map(str, missing))}; "
+            "pass parameters={symbol: number, ...}"
+        )
+    return values
+
+
+def compile(problem, parameters: Mapping | None = None) -> CompiledProblem:  # noqa: A001 - the natural name
+    """Translate ``problem`` to CasADi (once per system) and bind parameter values.
+
+    The result can be passed to :func:`solve` in place of the system.
+    """
+    if isinstance(problem, CompiledProblem):
+        if parameters is None:
+            return problem
+        return CompiledProblem(problem.system, parameters, _core=problem.core)
+    return CompiledProblem(_system_of(problem), parameters)
+
+
+# ----------------------------------------------------------------------------- validation
+def _check_T(T) -> float:
+    try:
+        Tf = float(T)
+    except (TypeError, ValueError):
+        raise BHError(f"T must be a number; got {T!r}") from None
+    if not np.isfinite(Tf):
+        raise BHError(f"T must be finite; got {T}")
+    if Tf <= 0:
+        raise BHError(f"T must be positive; got {T}")
+    return Tf
+
+
+def _check_boundary(system: FirstOrderSystem, values: Mapping, fixed: Sequence, which: str) -> dict:
+    if not isinstance(values, Mapping):
+        raise BHError(f"{which} must be a dict {{state symbol: number}}; got {type(values).__name__}")
+    byname = {str(s): s for s in system.states}
+    out, unknown, extra = {}, [], []
+    for k, v in values.items():
+        sym = k if k in system.states else byname.get(str(k))
+        if sym is None:
+            unknown.append(str(k))
+            continue
+        if sym not in fixed:
+            extra.append(str(sym))
+            continue
+        try:
+            fv = float(v)
+        except (TypeError, ValueError):
+            raise BHError(f"{which} value for {sym} is not a number: {v!r}") from None
+        if not np.isfinite(fv):
+            raise BHError(f"{which} value for {sym} is not finite: {v}")
+        out[sym] = fv
+    if unknown:
+        raise SymbolError(f"{which} names symbols that are not states of the system: {sorted(unknown)}")
+    if extra:
+        raise SymbolError(
+            f"{which} prescribes states that are free at that end: {sorted(extra)} "
+            f"(the fixed ones are {', '.join(map(str, fixed))})"
+        )
+    missing = [s for s in fixed if s not in out]
+    if missing:
+        raise SymbolError(f"{which} is missing values for the fixed states {[str(s) for s in missing]}")
+    return out
+
+
+# ----------------------------------------------------------------------------- guesses
+def _guess_from_user(guess, system, T: float, nodes: np.ndarray) -> np.ndarray:
+    n = len(system.states)
+    if isinstance(guess, Solution):
+        if tuple(guess.states) != tuple(system.states):
+            raise ShapeError("the guess Solution has different states from the problem")
+        tg = np.asarray(guess.t, float)
+        return _resample(tg * (T / tg[-1]), np.asarray(guess.x, float), nodes)
+    if callable(guess):
+        X = np.asarray(guess(nodes), dtype=float)
+        if X.shape != (n, len(nodes)):
+            raise ShapeError(f"guess(t) must return shape ({n}, len(t)) = ({n}, {len(nodes)}); got {X.shape}")
+        return X
+    if isinstance(guess, tuple) and len(guess) == 2:
+        tg, X = (np.asarray(g, dtype=float) for g in guess)
+        if tg.ndim != 1 or X.shape != (n, len(tg)) or len(tg) < 2:
+            raise ShapeError(f"guess (t, x) needs x of shape ({n}, len(t)); got t {tg.shape}, x {X.shape}")
+        return _resample(tg, X, nodes)
+    X = np.asarray(guess, dtype=float)
+    if X.ndim != 2 or X.shape[0] != n or X.shape[1] < 2:
+        raise ShapeError(
+            f"a guess array must have shape (n_states, k) = ({n}, k ≥ 2) on an even grid of [0, T]; got {X.shape}"
+        )
+    if not np.all(np.isfinite(X)):
+        raise BHError("the guess contains non-finite values")
+    return _resample(np.linspace(0.0, T, X.shape[1]), X, nodes)
+
+
+def _resample(tg, X, t):
+    return np.array([np.interp(t, tg, row) for row in X])
+
+
+def _layered_guess(cp: CompiledProblem, tg: np.ndarray, coords: dict[int, np.ndarray],
+                   fill: np.ndarray) -> np.ndarray:
+    """States on the grid tg: coordinates given, the rest by pointwise least squares, layer by layer."""
+    core = cp.core
+    n = core.n
+    X = np.array(fill, dtype=float)
+    known = set(coords)
+    for i, row in coords.items():
+        X[i] = row
+    k = len(tg)
+    FJ = core.fmap("FJ", k)
+    for _ in range(n):
+        E = sorted(i for i in known if core.deps[i] - known)
+        U = sorted(set().union(*(core.deps[i] - known for i in E))) if E else []
+        if not U:
+            break
+        Xdot = np.gradient(X[E], tg, axis=1, edge_order=2)
+        X0U = X[U].copy()
+        for _gn in range(3):
+            Fv, Jv = FJ(X, cp.p)
+            Fv = np.asarray(Fv)
+            Jv = np.asarray(Jv).reshape(n, n, k, order="F").transpose(2, 0, 1)  # (k, n, n)
+            res = Fv[E] - Xdot  # (|E|, k)
+            Amat = Jv[:, E][:, :, U]  # (k, |E|, |U|)
+            AtA = np.einsum("kei,kej->kij", Amat, Amat)
+            scale = np.trace(AtA, axis1=1, axis2=2).mean() / len(U) + 1e-300
+            reg = 1e-2 * scale + 1e-12
+            Atb = np.einsum("kei,ek->ki", Amat, -res) - reg * (X[U] - X0U).T
+            delta = np.linalg.solve(AtA + reg * np.eye(len(U)), Atb[..., None])[..., 0]
+            if not np.all(np.isfinite(delta)):
+                break
+            X[U] += delta.T
+        known |= set(U)
+    return X
+
+
+def _default_guess(cp, T, start, end, rng, amplitude, nodes_fine):
+    """Blend start → end for the coordinates plus a random smooth perturbation; the rest by least squares."""
+    system = cp.system
+    idx = {s: i for i, s in enumerate(system.states)}
+    coords = [c for c in (system.coordinates or system.fixed_start) if c in idx]
+    tau = nodes_fine / T
+    blend = 3 * tau**2 - 2 * tau**3
+    q0 = np.array([start.get(c, end.get(c, 0.0)) for c in coords])
+    q1 = np.array([end.get(c, start.get(c, 0.0)) for c in coords])
+    span = np.abs(q1 - q0)
+    L = max(float(span.max()) if span.size else 0.0, 0.1)
+    rows = {}
+    for j, c in enumerate(coords):
+        pert = np.zeros_like(tau)
+        for kk in range(1, 4):
+            pert += rng.standard_normal() * np.sin(np.pi * tau) * np.sin(kk * np.pi * tau) / kk
+        rows[idx[c]] = q0[j] + (q1[j] - q0[j]) * blend + amplitude * L * pert
+    fill = np.zeros((cp.n, len(nodes_fine)))
+    free = [i for i in range(cp.n) if i not in rows]
+    fill[free] = 0.1 * amplitude * rng.standard_normal((len(free), 1))
+    return _layered_guess(cp, nodes_fine, rows, fill)
+
+
+# ----------------------------------------------------------------------------- Newton
+class _StartResult:
+    __slots__ = ("V", "K", "M", "cost", "ok", "reason", "iterations", "nfev", "residual", "defect", "singular",
+                 "strategy")
+
+    def __init__(self, **kw):
+        for s in self.__slots__:
+            setattr(self, s, kw.get(s))
+
+
+def _residual(V, xe, S, s_val, E, e_val):
+    r_start = V[S, 0] - s_val
+    r_cont = (xe[:, :-1] - V[:, 1:]).ravel(order="F")
+    r_end = xe[E, -1] - e_val
+    return np.concatenate([r_start, r_cont, r_end])
+
+
+def _assemble_jacobian(Jseg, n, M, S, E):
+    nS, nE = len(S), len(E)
+    rows = nS + n * (M - 1) + nE
+    J = np.zeros((rows, n * M))
+    for a, i in enumerate(S):
+        J[a, i] = 1.0
+    for j in range(M - 1):
+        r0 = nS + j * n
+        J[r0 : r0 + n, j * n : (j + 1) * n] = Jseg[:, j * n : (j + 1) * n]
+        J[r0 : r0 + n, (j + 1) * n : (j + 2) * n] -= np.eye(n)
+    J[rows - nE :, (M - 1) * n :] = Jseg[E, (M - 1) * n :]
+    return J
+
+
+def _lstsq(J, r):
+    from scipy.linalg import lstsq
+
+    delta, _, rank, _ = lstsq(J, -r, cond=1e-13, lapack_driver="gelsy", check_finite=False)
+    return delta, rank
+
+
+def _newton_step(J, r, V):
+    """The Newton step: LU if J is safely invertible, else a rank-revealing least-squares step.
+
+    Returns (δ, rank, unexplained) with unexplained = ‖J δ + r‖ / ‖r‖.
+    """
+    rn = float(np.linalg.norm(r))
+    try:
+        with np.errstate(all="ignore"):
+            delta = np.linalg.solve(J, -r)
+        if np.all(np.isfinite(delta)):
+            lin = float(np.linalg.norm(J @ delta + r))
+            if lin <= 1e-10 * rn and np.max(np.abs(delta)) <= 1e6 * (1.0 + np.max(np.abs(V))):
+                return delta, J.shape[1], lin / rn
+    except np.linalg.LinAlgError:
+        pass
+    delta, rank = _lstsq(J, r)
+    return delta, rank, float(np.linalg.norm(J @ delta + r)) / rn
+
+
+def _newton(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, check_singular, polish=True):
+    core = cp.core
+    n = core.n
+    h = T / (M * K)
+    endjac = core.mapped(K, M, "endjac")
+    endf = core.mapped(K, M, "end")
+    nfev = 0
+
+    def evaluate(Vt):
+        xe, _ = endf(Vt, cp.p, h)
+        xe = np.asarray(xe)
+        return _residual(Vt, xe, S, s_val, E, e_val)
+
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _newton_core(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n, h,
+                            endjac, evaluate)
+
+
+def _newton_core(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n, h, endjac,
+                 evaluate):
+    nfev = 0
+    r = None
+    history: list = []
+    for it in range(max_iter + 1):
+        xe, Jseg, _ = endjac(V, cp.p, h)
+        nfev += 1
+        xe, Jseg = np.asarray(xe), np.asarray(Jseg)
+        r = _residual(V, xe, S, s_val, E, e_val)
+        if not np.all(np.isfinite(r)) or not np.all(np.isfinite(Jseg)):
+            return V, it, nfev, np.inf, "the integration overflowed (non-finite states)", False
+        rn = float(np.max(np.abs(r)))
+        if _DEBUG:
+            print(f"    it {it}: residual {rn:.3e}")
+        if rn <= tol:
+            if polish and rn > 1e-3 * tol and it < max_iter:
+                # One more Newton step: quadratic convergence takes the residual to round-off.
+                J = _assemble_jacobian(Jseg, n, M, S, E)
+                delta, _, _ = _newton_step(J, r, V)
+                Vt = V + delta.reshape(n, M, order="F")
+                rt = evaluate(Vt)
+                nfev += 1
+                if np.all(np.isfinite(rt)) and np.max(np.abs(rt)) < rn:
+                    return Vt, it + 1, nfev, float(np.max(np.abs(rt))), "", False
+            return V, it, nfev, rn, "", False
+        if it == max_iter:
+            return V, it, nfev, rn, f"no convergence in {max_iter} Newton iterations (residual {rn:.3g})", False
+        history.append(rn)
+        if len(history) > 6 and rn > 0.5 * history[-5]:
+            return V, it, nfev, rn, f"Newton stalled at residual {rn:.3g} (a local minimum of the mismatch)", False
+        J = _assemble_jacobian(Jseg, n, M, S, E)
+        delta, rank, unexplained = _newton_step(J, r, V)
+        r2 = float(r @ r)
+        if it == 0 and check_singular:
+            if unexplained > 1e-6:
+                return V, it, nfev, rn, (
+                    f"the necessary conditions are singular at the start: the Newton equation is rank-deficient "
+                    f"(rank {rank} of {J.shape[1]}) and {unexplained:.2g} of the residual lies outside the range "
+                    "of the Jacobian, so no step can meet the boundary conditions"), True
+        accepted = False
+        step = delta.reshape(n, M, order="F")
+        alpha = 1.0
+        for _ in range(8):
+            Vt = V + alpha * step
+            rt = evaluate(Vt)
+            nfev += 1
+            if np.all(np.isfinite(rt)) and float(rt @ rt) <= (1 - 1e-4 * alpha) * r2:
+                V, accepted = Vt, True
+                if _DEBUG:
+                    print(f"      alpha {alpha}")
+                break
+            alpha *= 0.5
+        if not accepted:
+            # Levenberg–Marquardt fallback on the same linearisation.
+            JtJ = J.T @ J
+            g = J.T @ r
+            d = np.maximum(np.diag(JtJ), 1e-12)
+            lam = 1e-3
+            for _ in range(6):
+                try:
+                    dl = np.linalg.solve(JtJ + lam * np.diag(d), -g)
+                except np.linalg.LinAlgError:
+                    lam *= 10
+                    continue
+                Vt = V + dl.reshape(n, M, order="F")
+                rt = evaluate(Vt)
+                nfev += 1
+                if np.all(np.isfinite(rt)) and float(rt @ rt) < r2:
+                    V, accepted = Vt, True
+                    break
+                lam *= 10
+        if not accepted:
+            return V, it, nfev, rn, f"Newton stagnated at residual {rn:.3g} (no descent step)", False
+    return V, max_iter, nfev, float("inf"), "iteration limit", False  # pragma: no cover
+
+
+def _defect(cp, T, M, K, V):
+    """Integration-error estimate: each segment with K and with 2K steps from the same nodes."""
+    core = cp.core
+    h = T / (M * K)
+    xa, ca_ = core.mapped(K, M, "end")(V, cp.p, h)
+    xb, cb_ = core.mapped(2 * K, M, "end")(V, cp.p, h / 2)
+    xa, xb = np.asarray(xa), np.asarray(xb)
+    d = float(np.max(np.abs(xa - xb) / (1.0 + np.abs(xb))))
+    cost_a, cost_b = float(np.sum(np.asarray(ca_))), float(np.sum(np.asarray(cb_)))
+    dc = abs(cost_a - cost_b) / (1.0 + abs(cost_b))
+    return max(d, dc)
+
+
+def _shoot(cp, T, M, K, x0):
+    """Integrate from x0 across the M segments; returns the nodes (n × M) and the end state."""
+    seg = cp.core.segment(K)["end"]
+    h = T / (M * K)
+    V = np.empty((cp.n, M))
+    x = np.asarray(x0, dtype=float)
+    for j in range(M):
+        V[:, j] = x
+        with np.errstate(all="ignore"):
+            x = np.asarray(seg(x, cp.p, h)[0]).ravel()
+        if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > 1e8:
+            return V, None
+    return V, x
+
+
+def _continuation(cp, T, M, K, V0, S, s_val, E, e_val, tol, max_iter, rng, amplitude, L):
+    """Endpoint continuation from an exact extremal through the guess's initial state.
+
+    The unknown initial values of the guess are perturbed randomly; integrating
+    from there gives an extremal that solves the problem with the end values it
+    reaches, ê.  The end values are then moved from ê to ``end`` in adaptive
+    steps, each solved by Newton from the previous solution.
+    """
+    n = cp.n
+    x0 = V0[:, 0].copy()
+    x0[S] = s_val
+    free = np.setdiff1d(np.arange(n), S)
+    iters = nfev = 0
+    for attempt in range(3):
+        xs = x0.copy()
+        xs[free] += amplitude * (L / T) * (0.5 ** attempt) * rng.standard_normal(len(free))
+        V, xe = _shoot(cp, T, M, K, xs)
+        if xe is not None:
+            break
+    else:
+        return V0, iters, nfev, np.inf, "continuation: every perturbed initial state blew up"
+    e0 = xe[E].copy()
+    lam, dlam = 0.0, 0.25
+    V_prev, lam_prev = None, None
+    while lam < 1.0:
+        lam_try = min(1.0, lam + dlam)
+        e_try = (1 - lam_try) * e0 + lam_try * e_val
+        Vp = V if V_prev is None else V + (V - V_prev) * ((lam_try - lam) / (lam - lam_prev))
+        final = lam_try == 1.0
+        Vt, it, nf, rn, reason, _ = _newton(cp, T, M, K, Vp, S, s_val, E, e_try, tol if final else 1e-6,
+                                            max_iter if final else 12, False)
+        iters += it
+        nfev += nf
+        if reason and Vp is not V:
+            Vt, it, nf, rn, reason, _ = _newton(cp, T, M, K, V, S, s_val, E, e_try, tol if final else 1e-6,
+                                                max_iter if final else 12, False)
+            iters += it
+            nfev += nf
+        if not reason:
+            V_prev, lam_prev, V, lam = V, lam, Vt, lam_try
+            dlam = min(2 * dlam, 0.5)
+        else:
+            dlam /= 4
+            if dlam < 1.0 / 64 or iters > 3 * max_iter:
+                return V, iters, nfev, rn, f"continuation stalled at λ = {lam:.3g} ({reason})"
+    return V, iters, nfev, rn, ""
+
+
+def _solve_one(cp, T, Vinit, S, s_val, E, e_val, tol, M, K, max_iter, max_nodes, check_singular, rng,
+               amplitude, L, on_singular):
+    V = Vinit.copy()
+    V[S, 0] = s_val
+    # Global phase on a coarse integration mesh (cheap), then the accurate mesh.
+    Kc, K = max(1, K // 2), K
+    tol_c = max(tol, 1e-8)
+    V, it, nfev, rn, reason, singular = _newton(cp, T, M, Kc, V, S, s_val, E, e_val, tol_c, max_iter, check_singular)
+    total_iter, total_nfev = it, nfev
+    strategy = "Newton from the guess"
+    if singular and on_singular == "raise":
+        return _StartResult(V=V, K=K, M=M, cost=np.nan, ok=False, reason=reason, iterations=total_iter,
+                            nfev=total_nfev, residual=rn, defect=np.nan, singular=True, strategy=strategy)
+    if reason:
+        first_reason = reason
+        V, it, nfev, rn, reason = _continuation(cp, T, M, Kc, Vinit, S, s_val, E, e_val, tol_c, max_iter, rng,
+                                                amplitude, L)
+        total_iter += it
+        total_nfev += nfev
+        strategy = f"endpoint continuation (Newton from the guess: {first_reason})"
+    if not reason:
+        V, it, nfev, rn, reason, _ = _newton(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, False)
+        total_iter += it
+        total_nfev += nfev
+    while not reason:
+        defect = _defect(cp, T, M, K, V)
+        if defect <= max(0.1 * tol, 1e-13):
+            break
+        if M * 2 * K + 1 > max_nodes:
+            reason = (f"integration error estimate {defect:.2g} > {0.1 * tol:.2g} and refining would "
+                      f"exceed max_nodes={max_nodes}")
+            break
+        K *= 2
+        V, it, nfev, rn, reason, _ = _newton(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, False)
+        total_iter += it
+        total_nfev += nfev
+    if reason:
+        return _StartResult(V=V, K=K, M=M, cost=np.nan, ok=False, reason=reason, iterations=total_iter,
+                            nfev=total_nfev, residual=rn, defect=np.nan, singular=singular, strategy=strategy)
+    _, ce = cp.core.mapped(K, M, "end")(V, cp.p, T / (M * K))
+    cost = float(np.sum(np.asarray(ce)))
+    return _StartResult(V=V, K=K, M=M, cost=cost, ok=True, reason="", iterations=total_iter, nfev=total_nfev,
+                        residual=rn, defect=defect, singular=singular, strategy=strategy)
+
+
+# ----------------------------------------------------------------------------- Solution assembly
+def _dense(cp, t, x):
+    """Quintic Hermite interpolant from x, ẋ = f and ẍ = (∂f/∂x) f at the mesh points (error O(h⁶))."""
+    k = len(t)
+    f, df = cp.core.fmap("FdF", k)(x, cp.p)
+    f, df = np.asarray(f), np.asarray(df)
+    T = float(t[-1])
+
+    def sol(tq):
+        tq = np.asarray(tq, dtype=float)
+        scalar = tq.ndim == 0
+        tq = np.atleast_1d(tq)
+        if np.any(tq < -1e-12 * T) or np.any(tq > T * (1 + 1e-12)):
+            raise ValueError(f"sol(t) is defined on [0, {T}]")
+        i = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, k - 2)
+        h = t[i + 1] - t[i]
+        s = (tq - t[i]) / h
+        s2, s3 = s * s, s * s * s
+        # Quintic Hermite basis on [0, 1] (values, first and second derivatives at both ends).
+        h00 = 1 - 10 * s3 + 15 * s2 * s2 - 6 * s3 * s2
+        h01 = 1 - h00
+        h10 = s - 6 * s3 + 8 * s2 * s2 - 3 * s3 * s2
+        h11 = -4 * s3 + 7 * s2 * s2 - 3 * s3 * s2
+        h20 = 0.5 * (s2 - 3 * s3 + 3 * s2 * s2 - s3 * s2)
+        h21 = 0.5 * (s3 - 2 * s2 * s2 + s3 * s2)
+        out = (h00 * x[:, i] + h01 * x[:, i + 1] + h * (h10 * f[:, i] + h11 * f[:, i + 1])
+               + h * h * (h20 * df[:, i] + h21 * df[:, i + 1]))
+        return out[:, 0] if scalar else out
+
+    return sol
+
+
+def _costate_symbols(system):
+    info = system.info or {}
+    chosen = list(info.get("multipliers", ())) + list(info.get("costates", ()))
+    for s in system.states:
+        name = str(s)
+        if s not in chosen and (name.startswith("mu") or name.startswith("p_") or name.startswith("lambda")):
+            chosen.append(s)
+    return [s for s in system.states if s in chosen]
+
+
+def build_solution(problem, T, start, end, t, x, *, parameters=None, solver_success=True, message="",
+                   info=None, tol=1e-9, cost=None, verify_solution=True) -> Solution:
+    """Assemble a :class:`Solution` from a mesh and states (used by the indirect and direct solvers).
+
+    Computes the controls and the cost integrand on the mesh, the dense
+    interpolant (quintic Hermite from x, ẋ, ẍ), the boundary residuals and the
+    verification, and sets ``converged``.  ``cost`` is the solver's own value
+    of ∫ C dt if it has an accurate one; otherwise it is integrated here by the
+    verification re-integration.
+    """
+    cp = problem if isinstance(problem, CompiledProblem) else compile(problem, parameters)
+    system = cp.system
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if x.shape != (cp.n, len(t)):
+        raise ShapeError(f"x must have shape ({cp.n}, {len(t)}); got {x.shape}")
+    u, _c = cp.core.fmap("out", len(t))(x, cp.p)
+    u = np.asarray(u)
+    controls = {name: u[i] for i, name in enumerate(cp.core.control_names)}
+    idx = {s: i for i, s in enumerate(system.states)}
+    costates = {s: x[idx[s]] for s in _costate_symbols(system)}
+    sol = Solution(
+        t=t, x=x, states=tuple(system.states), sol=_dense(cp, t, x), controls=controls,
+        cost=float(cost) if cost is not None else float("nan"), costates=costates, message=message,
+        info=dict(info or {}), system=system, T=float(T), start=dict(start), end=dict(end),
+        parameters=dict(cp.parameters), tol=tol, solver_success=bool(solver_success),
+    )
+    sol._compiled = cp  # type: ignore[attr-defined]
+    if verify_solution:
+        verify(sol)
+        if cost is None:
+            sol.cost = sol.verification["cost"]
+    else:
+        _boundary(sol)
+    return sol
+
+
+def _boundary(sol: Solution) -> float:
+    idx = {s: i for i, s in enumerate(sol.states)}
+    res = {}
+    worst = 0.0
+    for s in set(sol.start) | set(sol.end):
+        entry = {}
+        if s in sol.start:
+            entry["start"] = float(sol.x[idx[s], 0] - sol.start[s])
+        if s in sol.end:
+            entry["end"] = float(sol.x[idx[s], -1] - sol.end[s])
+        res[s] = entry
+        worst = max([worst] + [abs(v) for v in entry.values()])
+    sol.boundary_residuals = {s: res[s] for s in sol.states if s in res}
+    return worst
+
+
+def verify(solution: Solution, *, tol: float | None = None, mismatch_tol: float = VERIFY_TOL) -> dict:
+    """Re-integrate a solution from its initial state and re-judge ``converged``.
+
+    ``solve_ivp`` (DOP853, rtol 1e-11, atol 1e-12) integrates the states and
+    the cost from ``solution.x[:, 0]`` over [0, T].  The result (stored in
+    ``solution.verification`` and returned) has ``terminal_mismatch`` (fixed
+    end state → difference from ``end``), ``max_terminal_mismatch``,
+    ``max_deviation`` (largest difference from the solution's states on its
+    mesh, relative to 1 + |x|), ``cost`` (∫ C dt of the re-integration),
+    ``nfev`` and ``ok``.  ``solution.converged`` becomes True only if the
+    solver succeeded, every boundary residual (recomputed from ``solution.x``)
+    is ≤ ``tol`` and the terminal mismatch and the deviation are ≤ ``mismatch_tol``;
+    ``solution.reason`` says what failed.
+    """
+    from scipy.integrate import solve_ivp
+
+    cp = getattr(solution, "_compiled", None)
+    if cp is None:
+        cp = compile(solution.system, solution.parameters)
+        solution._compiled = cp  # type: ignore[attr-defined]
+    tol = solution.tol if tol is None else tol
+    Faug = cp.core.Faug
+    p = cp.p
+    n = cp.n
+
+    def rhs(_t, y):
+        return np.asarray(Faug(y[:n], p)).ravel()
+
+    t = solution.t
+    y0 = np.concatenate([solution.x[:, 0], [0.0]])
+    t0 = time.perf_counter()
+    with np.errstate(all="ignore"):
+        ivp = solve_ivp(rhs, (0.0, solution.T), y0, method="DOP853", rtol=_RTOL_VERIFY, atol=_ATOL_VERIFY,
+                        t_eval=t)
+    elapsed = time.perf_counter() - t0
+    idx = {s: i for i, s in enumerate(solution.states)}
+    ok_ivp = ivp.success and ivp.y.shape[1] == len(t)
+    if ok_ivp:
+        yT = ivp.y[:n, -1]
+        mism = {s: float(yT[idx[s]] - v) for s, v in solution.end.items()}
+        dev = float(np.max(np.abs(ivp.y[:n] - solution.x) / (1.0 + np.abs(solution.x))))
+        vcost = float(ivp.y[n, -1])
+    else:
+        mism = {s: float("inf") for s in solution.end}
+        dev, vcost = float("inf"), float("nan")
+    worst_mism = max([abs(v) for v in mism.values()] + [0.0])
+    if not np.isfinite(worst_mism):
+        worst_mism = float("inf")
+    ver = {
+        "method": "solve_ivp DOP853", "rtol": _RTOL_VERIFY, "atol": _ATOL_VERIFY, "tolerance": mismatch_tol,
+        "terminal_mismatch": mism, "max_terminal_mismatch": worst_mism, "max_deviation": dev, "cost": vcost,
+        "nfev": int(ivp.nfev), "time": elapsed, "message": ivp.message,
+    }
+    ver["ok"] = bool(ok_ivp and worst_mism <= mismatch_tol and dev <= mismatch_tol)
+    solution.verification = ver
+    worst_bc = _boundary(solution)
+    reasons = []
+    if not solution.solver_success:
+        reasons.append(solution.message or "the solver did not report success")
+    if not (worst_bc <= tol):
+        reasons.append(f"boundary residual {worst_bc:.3g} > tol {tol:.3g}")
+    if not ok_ivp:
+        reasons.append(f"the verification integration failed ({ivp.message})")
+    else:
+        if not (worst_mism <= mismatch_tol):
+            reasons.append(f"re-integration misses the end state by {worst_mism:.3g} > {mismatch_tol:.3g}")
+        if not (dev <= mismatch_tol):
+            reasons.append(f"re-integration deviates from the solution by {dev:.3g} > {mismatch_tol:.3g}")
+    if not np.all(np.isfinite(solution.x)):
+        reasons.append("the solution contains non-finite states")
+    solution.converged = not reasons
+    solution.reason = "; ".join(reasons)
+    return ver
+
+
+def _trajectory(cp, T, res: _StartResult):
+    core = cp.core
+    M, K = res.M, res.K
+    h = T / (M * K)
+    X, C = core.mapped(K, M, "traj")(res.V, cp.p, h)
+    X = np.asarray(X)  # n × M(K+1)
+    pieces = [X[:, j * (K + 1) : j * (K + 1) + K] for j in range(M)]
+    x = np.concatenate(pieces + [X[:, -1:]], axis=1)
+    t = h * np.arange(M * K + 1)
+    t[-1] = T
+    return t, x
+
+
+def _distance(a: _StartResult, b: _StartResult) -> float:
+    return float(np.max(np.abs(a.V - b.V) / (1.0 + np.abs(a.V) + np.abs(b.V))))
+
+
+# ----------------------------------------------------------------------------- public API
+def solve(problem, T, start, end, guess=None, *, method: str = "indirect", starts: int | None = None,
+          parameters: Mapping | None = None, tol: float = 1e-9, max_nodes: int = 20000,
+          verbose: bool = False, progress: bool | Callable | None = None, seed: int = 0,
+          raise_on_failure: bool = True, **options) -> Solution:
+    """Solve the two-point boundary-value problem of an optimal-control system.
+
+    Parameters
+    ----------
+    problem : FirstOrderSystem, CompiledProblem, or object with ``.system``
+    T : float
+        Horizon (> 0, finite).
+    start, end : dict
+        {state symbol (or name): number} covering exactly ``fixed_start`` / ``fixed_end``.
+    guess : None, Solution, callable t → x, array (n_states, k) on an even grid, or (t, x)
+        ``None`` builds diverse guesses (see the module docstring).
+    method : "indirect" | "solve_bvp" | "direct"
+    starts : int
+        Number of diverse starts (default :data:`DEFAULT_STARTS`; 1 with a guess).
+    parameters : dict
+        Numbers for ``problem.parameters`` (required if it has any).
+    tol : float
+        Boundary/continuity residual tolerance (max norm); the mesh is refined
+        until the integration-error estimate is below tol/10.
+    max_nodes : int
+        Largest mesh (number of RK steps + 1) the refinement may use.
+    progress : bool or callable
+        True prints "start i/k: cost …"; a callable gets ``(i, k, cost or None, message)``.
+    seed : int
+        Seed of the random perturbations (the result is deterministic given it).
+    raise_on_failure : bool
+        If the result is not converged raise :class:`ConvergenceError` (default);
+        otherwise return it with ``converged=False`` and ``reason``.
+    **options
+        ``segments`` (shooting segments, default 32), ``steps`` (RK8 steps per
+        segment, default 2; the global phase uses half), ``max_iter`` (Newton iterations per start, default 30),
+        ``on_singular`` ("perturb" or "raise"), ``amplitude`` (perturbation size of
+        the default guesses relative to the largest coordinate change, default 0.3),
+        ``verify_tol`` (terminal-mismatch tolerance, default :data:`VERIFY_TOL`).
+
+    Returns
+    -------
+    Solution
+    """
+    t_begin = time.perf_counter()
+    T = _check_T(T)
+    if method not in ("indirect", "solve_bvp", "direct"):
+        raise BHError(f"unknown method {method!r}; use 'indirect', 'solve_bvp' or 'direct'")
+    if isinstance(problem, CompiledProblem):
+        cp = compile(problem, parameters) if parameters is not None else problem
+    else:
+        system = _system_of(problem)
+        _parameter_values(system, parameters)  # errors before compiling
+        cp = CompiledProblem(system, parameters)
+    system = cp.system
+    start = _check_boundary(system, start, system.fixed_start, "start")
+    end = _check_boundary(system, end, system.fixed_end, "end")
+    if starts is not None and (int(starts) != starts or starts < 1):
+        raise BHError(f"starts must be a positive integer; got {starts!r}")
+    if not (np.isfinite(tol) and tol > 0):
+        raise BHError(f"tol must be positive and finite; got {tol}")
+
+    if method == "direct":
+        try:
+            from . import direct  # noqa: F401
+        except ImportError as exc:
+            raise BHError("method='direct' needs bhutils.direct (CasADi direct collocation)") from exc
+        return direct.solve_direct(cp.system, T, start, end, guess=guess, parameters=cp.parameters, tol=tol,
+                                   **options)
+    if method == "solve_bvp":
+        return _solve_scipy(cp, T, start, end, guess, tol=tol, max_nodes=max_nodes,
+                            raise_on_failure=raise_on_failure, verbose=verbose, **options)
+
+    M = int(options.pop("segments", 32))
+    K = int(options.pop("steps", 2))
+    max_iter = int(options.pop("max_iter", 30))
+    on_singular = options.pop("on_singular", "perturb")
+    amplitude = float(options.pop("amplitude", 0.3))
+    verify_tol = float(options.pop("verify_tol", VERIFY_TOL))
+    if options:
+        raise TypeError(f"unknown options: {sorted(options)}")
+    if on_singular not in ("perturb", "raise"):
+        raise BHError("on_singular must be 'perturb' or 'raise'")
+    if M < 1 or K < 1:
+        raise BHError("segments and steps must be ≥ 1")
+    if M * K + 1 > max_nodes:
+        K = max(1, (max_nodes - 1) // M)
+        if M * K + 1 > max_nodes:
+            M = max(1, max_nodes - 1)
+            K = 1
+    nstarts = int(starts) if starts is not None else (1 if guess is not None else DEFAULT_STARTS)
+
+    n = cp.n
+    idx = {s: i for i, s in enumerate(system.states)}
+    S = np.array([idx[s] for s in system.fixed_start], dtype=int)
+    E = np.array([idx[s] for s in system.fixed_end], dtype=int)
+    s_val = np.array([start[s] for s in system.fixed_start])
+    e_val = np.array([end[s] for s in system.fixed_end])
+    if len(S) + len(E) != n:
+        raise BHError(
+            f"the two-point problem is not square: {len(S)} start + {len(E)} end conditions for {n} states"
+        )
+    nodes = np.linspace(0.0, T, M + 1)[:-1]
+    nodes_ext = np.append(nodes, T)
+    span = [abs(end.get(c, 0.0) - start.get(c, 0.0)) for c in (system.coordinates or system.fixed_start)
+            if c in start or c in end]
+    Lscale = max(max(span, default=0.0), 0.1)
+    fine = np.linspace(0.0, T, 8 * M + 1)
+
+    def report(i, cost, msg):
+        if progress is True or verbose:
+            print(f"start {i + 1}/{nstarts}: " + (f"cost {cost:.12g}" if cost is not None else msg), flush=True)
+        elif callable(progress):
+            progress(i, nstarts, cost, msg)
+
+    user = None
+    if guess is not None:
+        user = _guess_from_user(guess, system, T, nodes)
+    results: list[_StartResult] = []
+    singular_starts = 0
+    attempts_log = []
+    for i in range(nstarts):
+        rng = np.random.default_rng([seed, i])
+        if user is not None and i == 0:
+            V0 = user.copy()
+            amp = 0.0
+        elif user is not None:
+            amp = 0.1 * amplitude
+            V0 = user + amp * _smooth_noise(rng, n, nodes, T) * (1.0 + np.max(np.abs(user), axis=1, keepdims=True))
+        else:
+            amp = amplitude * (0.2 if i == 0 else 1.0)
+            V0 = _resample(fine, _default_guess(cp, T, start, end, rng, amp, fine), nodes)
+        res = _solve_one(cp, T, V0, S, s_val, E, e_val, tol, M, K, max_iter, max_nodes, True, rng, amplitude,
+                         Lscale, on_singular)
+        if res.singular:
+            singular_starts += 1
+            if on_singular == "raise":
+                raise SingularError(res.reason)
+            # Perturb the guess's coordinates smoothly and recover the other states again.
+            coords = {idx[c]: np.interp(fine, nodes_ext, np.append(V0[idx[c]], end.get(c, V0[idx[c], -1])))
+                      for c in (system.coordinates or system.fixed_start) if c in idx}
+            for retry in range(3):
+                rng2 = np.random.default_rng([seed, i, retry + 1])
+                pert = {k: row + amplitude * Lscale * _bump(rng2, fine / T) for k, row in coords.items()}
+                V1 = _resample(fine, _layered_guess(cp, fine, pert, np.zeros((n, len(fine)))), nodes)
+                res2 = _solve_one(cp, T, V1, S, s_val, E, e_val, tol, M, K, max_iter, max_nodes, True, rng2,
+                                  amplitude, Lscale, on_singular)
+                if res2.ok:
+                    res2.strategy = "perturbed guess after a singular start; " + (res2.strategy or "")
+                    res2.singular = True
+                    res = res2
+                    break
+        results.append(res)
+        attempts_log.append({"start": i, "ok": res.ok, "cost": res.cost if res.ok else None,
+                             "strategy": res.strategy,
+                             "iterations": res.iterations, "reason": res.reason, "K": res.K})
+        report(i, res.cost if res.ok else None, res.reason)
+
+    good = sorted([r for r in results if r.ok], key=lambda r: r.cost)
+    distinct: list[_StartResult] = []
+    for r in good:
+        if not any(abs(r.cost - d.cost) <= 1e-7 * (1 + abs(d.cost)) and _distance(r, d) < 1e-4 for d in distinct):
+            distinct.append(r)
+    info_base = {
+        "method": "indirect multiple shooting (RK8, Newton)", "starts": nstarts,
+        "converged_starts": len(good), "singular_starts": singular_starts,
+        "iterations": sum(r.iterations or 0 for r in results), "nfev": sum(r.nfev or 0 for r in results),
+        "attempts": attempts_log,
+    }
+    chosen, sol = None, None
+    for r in (distinct or [min(results, key=lambda r: (r.residual if np.isfinite(r.residual) else np.inf))]):
+        t, x = _trajectory(cp, T, r)
+        info = dict(info_base, segments=r.M, steps_per_segment=r.K, mesh_nodes=len(t),
+                    integration_error_estimate=r.defect, residual=r.residual)
+        sol = build_solution(cp, T, start, end, t, x, solver_success=r.ok,
+                             message=("converged" if r.ok else r.reason), info=info, tol=tol,
+                             cost=r.cost if r.ok else None)
+        _reverify(sol, verify_tol, tol)
+        chosen = r
+        if sol.converged:
+            break
+    extremals = []
+    for r in distinct:
+        if r is chosen:
+            extremals.append({"cost": r.cost, "start": results.index(r), "solution": sol})
+        else:
+            extremals.append({"cost": r.cost, "start": results.index(r), "solution": None, "_r": r})
+    for e in extremals:
+        r = e.pop("_r", None)
+        if r is not None:
+            t, x = _trajectory(cp, T, r)
+            e["solution"] = build_solution(cp, T, start, end, t, x, solver_success=True, message="converged",
+                                           info=dict(info_base, segments=r.M, steps_per_segment=r.K),
+                                           tol=tol, cost=r.cost, verify_solution=False)
+    sol.extremals = extremals
+    sol.info["time"] = time.perf_counter() - t_begin
+    sol.info["distinct_extremals"] = len(extremals)
+    if not sol.converged and raise_on_failure:
+        raise ConvergenceError(f"the boundary-value problem did not converge: {sol.reason}", solution=sol)
+    return sol
+
+
+def _reverify(sol, verify_tol, tol):
+    if verify_tol != VERIFY_TOL:
+        verify(sol, tol=tol, mismatch_tol=verify_tol)
+
+
+def _bump(rng, tau):
+    out = np.zeros_like(tau)
+    for kk in range(1, 4):
+        out += rng.standard_normal() * np.sin(np.pi * tau) * np.sin(kk * np.pi * tau) / kk
+    return out
+
+
+def _smooth_noise(rng, n, nodes, T):
+    tau = nodes / T
+    out = np.zeros((n, len(nodes)))
+    for kk in range(1, 4):
+        out += rng.standard_normal((n, 1)) * np.sin(kk * np.pi * tau)[None, :] / kk
+    return out
+
+
+# ----------------------------------------------------------------------------- scipy reference path
+def _solve_scipy(cp, T, start, end, guess, *, tol, max_nodes, raise_on_failure, verbose, **options):
+    from scipy.integrate import solve_bvp
+
+    t_begin = time.perf_counter()
+    system = cp.system
+    num = system.numeric(parameters=cp.parameters)
+    n = cp.n
+    idx = {s: i for i, s in enumerate(system.states)}
+    S = [idx[s] for s in system.fixed_start]
+    E = [idx[s] for s in system.fixed_end]
+    if len(S) + len(E) != n:
+        raise BHError(f"the two-point problem is not square: {len(S)} + {len(E)} conditions for {n} states")
+    s_val = np.array([start[s] for s in system.fixed_start])
+    e_val = np.array([end[s] for s in system.fixed_end])
+    nodes0 = int(options.pop("nodes", 41))
+    seed = int(options.pop("seed", 0))
+    if options:
+        raise TypeError(f"unknown options for solve_bvp: {sorted(options)}")
+    tg = np.linspace(0, T, nodes0)
+    if guess is None:
+        X0 = _default_guess(cp, T, start, end, np.random.default_rng([seed, 0]), 0.1, tg)
+    else:
+        X0 = _guess_from_user(guess, system, T, tg)
+
+    def bc(ya, yb):
+        return np.concatenate([ya[S] - s_val, yb[E] - e_val])
+
+    nS = len(S)
+
+    def bc_jac(ya, yb):
+        A = np.zeros((n, n))
+        B = np.zeros((n, n))
+        for a, i in enumerate(S):
+            A[a, i] = 1.0
+        for b, i in enumerate(E):
+            B[nS + b, i] = 1.0
+        return A, B
+
+    res = solve_bvp(num.f, bc, tg, X0, fun_jac=num.jac, bc_jac=bc_jac, tol=tol, max_nodes=max_nodes,
+                    verbose=2 if verbose else 0)
+    info = {"method": "scipy solve_bvp (analytic Jacobian)", "mesh_nodes": len(res.x), "nfev": None,
+            "iterations": res.niter, "starts": 1, "status": res.status}
+    sol = build_solution(cp, T, start, end, res.x, res.y, solver_success=res.success, message=res.message,
+                         info=info, tol=max(tol, 1e-8))
+    sol.info["time"] = time.perf_counter() - t_begin
+    if not sol.converged and raise_on_failure:
+        raise ConvergenceError(f"solve_bvp did not converge: {sol.reason}", solution=sol)
+    return sol

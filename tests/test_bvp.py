@@ -1,0 +1,311 @@
+"""The indirect two-point solver: analytic optimum, paper examples, bad inputs, verification."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from bhutils import examples as E
+from bhutils.bvp import compile, solve, verify
+from bhutils.errors import BHError, ConvergenceError, ShapeError, SingularError, SymbolError
+from bhutils.optimal import dynamic_optimal_control, kinematic_optimal_control
+from bhutils.solution import Solution
+from bhutils.system import FirstOrderSystem
+
+
+# --------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def heis():
+    ex = E.heisenberg()
+    return ex, compile(kinematic_optimal_control(ex.basis, ex.cost))
+
+
+@pytest.fixture(scope="module")
+def heis_solution(heis):
+    ex, cp = heis
+    return solve(cp, ex.T, ex.start, ex.end)
+
+
+def _vertical_disc_dynamic_by_hand() -> FirstOrderSystem:
+    """The 12 equations printed in §5.2 (they are correct), written out by hand."""
+    x, y, th, ph, u3, u4, a3, a4, j3, j4, m1, m2 = sp.symbols("x y theta phi u_3 u_4 a_3 a_4 j_3 j_4 mu_1 mu_2")
+    s = m1 * sp.sin(ph) - m2 * sp.cos(ph)
+    rhs = [sp.cos(ph) * u3, sp.sin(ph) * u3, u3, u4, a3, a4, j3, j4,
+           sp.Rational(4, 9) * s * u4, -16 * s * u3, 0, 0]
+    # Q_3 = (3/2) a_3, Q_4 = (1/4) a_4; C = 9/8 a_3² + 1/32 a_4².
+    return FirstOrderSystem(
+        states=(x, y, th, ph, u3, u4, a3, a4, j3, j4, m1, m2), rhs=sp.Matrix(rhs),
+        fixed_start=(x, y, th, ph, u3, u4), fixed_end=(x, y, th, ph, u3, u4),
+        controls={"Q_3": sp.Rational(3, 2) * a3, "Q_4": sp.Rational(1, 4) * a4},
+        cost=sp.Rational(9, 8) * a3**2 + sp.Rational(1, 32) * a4**2, coordinates=(x, y, th, ph),
+        name="vertical disc, dynamic (paper §5.2 by hand)", info={"multipliers": (m1, m2)},
+    )
+
+
+def _assert_good(sol: Solution, tol=1e-9):
+    assert sol.converged, sol.reason
+    worst = max(abs(v) for r in sol.boundary_residuals.values() for v in r.values())
+    assert worst <= tol
+    assert sol.verification["max_terminal_mismatch"] <= 1e-6
+    assert sol.verification["max_deviation"] <= 1e-6
+    # The cost of the re-integration agrees with the solver's.
+    assert abs(sol.verification["cost"] - sol.cost) <= 1e-7 * (1 + abs(sol.cost))
+
+
+# --------------------------------------------------------------------------- Heisenberg: analytic optimum
+def test_heisenberg_analytic_structure():
+    """Derive the optimum: μ̇ = 0, u̇ = 2μ J u, so |u| is constant and u turns at rate 2μ.
+
+    Starting and ending at x = y = 0 needs whole loops: 2μT = 2πk.  The path is
+    a circle of radius R = |u|/(2|μ|) traversed k times, and z gains 2·(area)
+    per loop, |a| = 2πk R², so the cost ½|u|²T = ½(2πkR/T)²T = πk|a|/T;
+    the minimum is k = 1: π|a|/T.
+    """
+    ex = E.heisenberg()
+    S = kinematic_optimal_control(ex.basis, ex.cost)
+    x, y, z, u2, u3, mu = S.states
+    t, al = sp.symbols("t alpha", real=True)
+    m, v = sp.symbols("mu_0 v", positive=True)  # μ < 0 is the mirror image
+    U2 = v * sp.cos(2 * m * t + al)
+    U3 = v * sp.sin(2 * m * t + al)
+    X = v / (2 * m) * (sp.sin(2 * m * t + al) - sp.sin(al))
+    Y = -v / (2 * m) * (sp.cos(2 * m * t + al) - sp.cos(al))
+    s_ = sp.Symbol("s", positive=True)
+    Z = sp.integrate(sp.expand(sp.expand_trig((Y * U2 - X * U3).subs(t, s_))), (s_, 0, t))
+    sub = {x: X, y: Y, z: Z, u2: U2, u3: U3, mu: m}
+    for state, expr in zip(S.states, [X, Y, Z, U2, U3, m]):
+        assert sp.simplify(sp.diff(expr, t) - S[state].subs(sub)) == 0
+    Tn = sp.Symbol("T", positive=True)
+    k = sp.Symbol("k", integer=True, positive=True)
+    one_loop = {m: sp.pi * k / Tn}
+    assert sp.simplify(X.subs(one_loop).subs(t, Tn)) == 0
+    assert sp.simplify(Y.subs(one_loop).subs(t, Tn)) == 0
+    zT = sp.simplify(Z.subs(one_loop).subs(t, Tn))
+    cost = v**2 * Tn / 2
+    a = sp.Symbol("a", positive=True)
+    vsol = sp.solve(sp.Eq(sp.Abs(zT), a), v)
+    assert vsol
+    assert sp.simplify(cost.subs(v, vsol[0]) - sp.pi * k * a / Tn) == 0
+
+
+@pytest.mark.parametrize("a", [0.5, 1.0, 2.0])
+@pytest.mark.parametrize("T", [1.0, 2.0])
+def test_heisenberg_optimum_to_1e9(heis, a, T):
+    ex, cp = heis
+    x, y, z = ex.basis.q
+    sol = solve(cp, T, {x: 0, y: 0, z: 0}, {x: 0, y: 0, z: a})
+    _assert_good(sol)
+    exact = math.pi * abs(a) / T
+    assert abs(sol.cost - exact) <= 1e-9 * exact
+    # |u| constant, μ = ±π/T: one loop of a circle.
+    speed = np.hypot(sol["u_2"], sol["u_3"])
+    assert np.ptp(speed) <= 1e-7 * speed.mean()
+    assert np.allclose(np.abs(sol["mu_1"]), math.pi / T, rtol=1e-7)
+    # No extremal found has a lower cost; the k = 2 double loop, if found, costs 2π|a|/T.
+    for e in sol.extremals:
+        assert e["cost"] >= exact * (1 - 1e-9)
+
+
+def test_heisenberg_negative_a(heis):
+    ex, cp = heis
+    x, y, z = ex.basis.q
+    sol = solve(cp, 1.0, {x: 0, y: 0, z: 0}, {x: 0, y: 0, z: -1.0})
+    assert abs(sol.cost - math.pi) <= 1e-9 * math.pi
+    assert np.all(sol["mu_1"] < 0) or np.all(sol["mu_1"] > 0)
+
+
+# --------------------------------------------------------------------------- paper examples, default strategy
+def test_vertical_disc_kinematic():
+    ex = E.vertical_disc()
+    sol = solve(kinematic_optimal_control(ex.basis, ex.cost), ex.T, ex.start, ex.end, parameters=ex.values)
+    _assert_good(sol)
+    assert set(sol.controls) == {"u_3", "u_4"}
+    assert np.allclose(sol.controls["u_3"], sol["u_3"])
+    # μ is constant (eq. 10 with μ̇ = 0).
+    assert np.ptp(sol["mu_1"]) <= 1e-8 and np.ptp(sol["mu_2"]) <= 1e-8
+
+
+def test_falling_disc_kinematic():
+    ex = E.falling_disc()
+    sol = solve(kinematic_optimal_control(ex.basis, ex.cost), ex.T, ex.start, ex.end, parameters=ex.values)
+    _assert_good(sol)
+    # The upright quarter-circle roll costs π²/4; the optimum leans and costs less.
+    assert sol.cost < math.pi**2 / 4
+
+
+def test_vertical_disc_dynamic_by_hand_matches_library():
+    ex = E.vertical_disc(dynamic=True)
+    hand = solve(_vertical_disc_dynamic_by_hand(), ex.T,
+                 {str(k): v for k, v in ex.start.items()}, {str(k): v for k, v in ex.end.items()})
+    _assert_good(hand)
+    lib = solve(dynamic_optimal_control(ex.basis, ex.lagrangian, ex.cost), ex.T, ex.start, ex.end)
+    _assert_good(lib)
+    assert abs(hand.cost - lib.cost) <= 1e-9 * lib.cost
+    assert np.allclose(hand.controls["Q_3"], 1.5 * hand["a_3"])
+
+
+@pytest.mark.parametrize("inertia", [None, (1, 2, 3)], ids=["sphere", "asymmetric"])
+def test_rigid_body(inertia):
+    ex = E.rigid_body(inertia)
+    S = dynamic_optimal_control(ex.basis, ex.lagrangian, ex.cost, parameters=list(ex.values))
+    sol = solve(S, ex.T, ex.start, ex.end, parameters=ex.values)
+    _assert_good(sol)
+    assert set(sol.controls) == {"Q_1", "Q_2", "Q_3"}
+
+
+# --------------------------------------------------------------------------- Solution API
+def test_solution_api(heis_solution):
+    sol = heis_solution
+    assert sol.x.shape == (6, len(sol.t))
+    assert np.array_equal(sol["z"], sol[sol.states[2]])
+    with pytest.raises(KeyError):
+        sol["nope"]
+    tt = np.linspace(0, 1, 7)
+    dense = sol.sol(tt)
+    assert dense.shape == (6, 7)
+    # The dense output matches an independent integration between mesh points.
+    assert np.max(np.abs(dense[:, -1] - sol.x[:, -1])) < 1e-9
+    mid = 0.5 * (sol.t[3] + sol.t[4])
+    v = sol.sol(mid)
+    r = np.hypot(v[3], v[4])
+    assert abs(r - np.hypot(sol["u_2"][0], sol["u_3"][0])) < 1e-8
+    assert set(sol.costates) == {sol.states[5]}
+    assert sol.info["starts"] >= 1 and sol.info["mesh_nodes"] == len(sol.t)
+    assert "method" in sol.info and sol.info["time"] > 0
+
+
+def test_progress_and_multistart(heis):
+    ex, cp = heis
+    calls = []
+    sol = solve(cp, ex.T, ex.start, ex.end, starts=3, progress=lambda i, k, c, m: calls.append((i, k, c)))
+    assert [c[:2] for c in calls] == [(0, 3), (1, 3), (2, 3)]
+    assert sol.extremals and sol.extremals[0]["cost"] == pytest.approx(sol.cost, rel=1e-12)
+    costs = [e["cost"] for e in sol.extremals]
+    assert costs == sorted(costs)
+
+
+def test_reuse_compiled(heis):
+    ex, cp = heis
+    s1 = solve(cp, ex.T, ex.start, ex.end, starts=1)
+    s2 = solve(cp.system, ex.T, ex.start, ex.end, starts=1)
+    assert compile(cp.system).core is cp.core
+    assert s1.cost == pytest.approx(s2.cost, rel=1e-12)
+
+
+def test_solve_bvp_reference_path(heis, heis_solution):
+    ex, cp = heis
+    ref = solve(cp, ex.T, ex.start, ex.end, guess=heis_solution, method="solve_bvp", tol=1e-6)
+    assert ref.converged
+    assert abs(ref.cost - math.pi) <= 1e-5
+
+
+def test_guess_forms(heis, heis_solution):
+    ex, cp = heis
+    sol = heis_solution
+    for g in (sol, sol.sol, (sol.t, sol.x), sol.x):
+        again = solve(cp, ex.T, ex.start, ex.end, guess=g)
+        assert again.converged and abs(again.cost - math.pi) < 1e-9
+
+
+# --------------------------------------------------------------------------- bad inputs
+@pytest.mark.parametrize("T", [0.0, -1.0, float("inf"), float("nan")])
+def test_bad_T(heis, T):
+    ex, cp = heis
+    with pytest.raises(BHError, match="T must be"):
+        solve(cp, T, ex.start, ex.end)
+
+
+def test_bad_boundary_values(heis):
+    ex, cp = heis
+    x, y, z = ex.basis.q
+    with pytest.raises(SymbolError, match="missing.*z"):
+        solve(cp, 1.0, {x: 0, y: 0}, ex.end)
+    with pytest.raises(SymbolError, match="free at that end.*u_2"):
+        solve(cp, 1.0, dict(ex.start, u_2=0.0), ex.end)
+    with pytest.raises(SymbolError, match="not states.*w"):
+        solve(cp, 1.0, ex.start, dict(ex.end, w=1.0))
+    with pytest.raises(BHError, match="not finite"):
+        solve(cp, 1.0, ex.start, {x: 0, y: 0, z: float("nan")})
+    with pytest.raises(BHError, match="not finite"):
+        solve(cp, 1.0, {x: float("inf"), y: 0, z: 0}, ex.end)
+
+
+def test_bad_guess_shape(heis):
+    ex, cp = heis
+    with pytest.raises(ShapeError):
+        solve(cp, 1.0, ex.start, ex.end, guess=np.zeros((5, 10)))
+    with pytest.raises(ShapeError):
+        solve(cp, 1.0, ex.start, ex.end, guess=lambda t: np.zeros((6, 2)))
+    with pytest.raises(ShapeError):
+        solve(cp, 1.0, ex.start, ex.end, guess=(np.linspace(0, 1, 4), np.zeros((6, 5))))
+
+
+def test_missing_parameters():
+    ex = E.falling_disc()
+    S = kinematic_optimal_control(ex.basis, ex.cost)
+    with pytest.raises(SymbolError, match=r"\['r'\]"):
+        solve(S, ex.T, ex.start, ex.end)
+    with pytest.raises(SymbolError, match="not parameters"):
+        solve(S, ex.T, ex.start, ex.end, parameters={"r": 1.0, "q": 2.0})
+
+
+def test_singular_start_detected(heis):
+    """The straight-line guess (u ≡ 0, μ = 0) makes z(T) insensitive to every unknown.
+
+    What is detected: the least-squares Newton step at the first iteration
+    leaves more than 10⁻⁶ of the residual outside the range of the Jacobian.
+    """
+    ex, cp = heis
+    straight = np.zeros((6, 11))
+    straight[2] = np.linspace(0, 1, 11)
+    with pytest.raises(SingularError, match="singular at the start"):
+        solve(cp, 1.0, ex.start, ex.end, guess=straight, on_singular="raise")
+    sol = solve(cp, 1.0, ex.start, ex.end, guess=straight)  # default: perturb
+    assert sol.info["singular_starts"] == 1
+    assert sol.converged and abs(sol.cost - math.pi) <= 1e-9 * math.pi
+
+
+def test_not_converged(heis):
+    ex, cp = heis
+    with pytest.raises(ConvergenceError) as err:
+        solve(cp, 1.0, ex.start, ex.end, max_iter=1, starts=1)
+    assert err.value.solution is not None and not err.value.solution.converged
+    sol = solve(cp, 1.0, ex.start, ex.end, max_iter=1, starts=1, raise_on_failure=False)
+    assert not sol.converged and sol.reason
+
+
+def test_verify_catches_a_wrong_solution(heis_solution):
+    sol = copy.copy(heis_solution)
+    assert verify(sol)["ok"] and sol.converged
+    bad = copy.copy(heis_solution)
+    bad.x = heis_solution.x.copy()
+    bad.x[3, len(bad.t) // 2] += 1e-3  # corrupt u_2 at one mesh point
+    verify(bad)
+    assert not bad.converged and "deviates" in bad.reason
+    worse = copy.copy(heis_solution)
+    worse.x = heis_solution.x.copy()
+    worse.x[5, 0] *= 1.01  # a wrong multiplier: the re-integration misses the end
+    verify(worse)
+    assert not worse.converged and "misses the end" in worse.reason
+
+
+# --------------------------------------------------------------------------- plotting
+def test_plot(heis_solution):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = heis_solution.plot()
+    labels = [a.get_ylabel() for a in fig.axes]
+    assert "$x$" in labels and r"$\mu_{1}$" in labels and "$u_{2}$" in labels
+    assert all(a.get_xlabel() in ("t [s]", "$x$") for a in fig.axes)
+    assert any(a.get_xlabel() == "$x$" and a.get_ylabel() == "$y$" for a in fig.axes)  # the planar path
+    plt.close(fig)
+    fig, ax = plt.subplots()
+    assert heis_solution.plot(ax=ax) is fig
+    plt.close(fig)
