@@ -29,6 +29,7 @@ project:
     - file: book/index.md
     - file: chapters/01-quasi-velocities.md
     - file: chapters/02-boltzmann-hamel.md
+    - file: chapters/03-kinematic-optimal-control.md
     - file: chapters/04-dynamic-optimal-control.md
     - file: chapters/05-minimal-forms.md
     - file: book/errata.md

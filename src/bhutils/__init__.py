@@ -15,9 +15,10 @@ from .basis import (
     simplify_expr,
     transpositional_residual,
 )
-from .classical import lagrange_dalembert
+from .classical import dynamic_classical, kinematic_lagrange_multipliers, kinematic_pmp, lagrange_dalembert, vakonomic
 from .casadi_bridge import casadi_available, to_casadi
-from .optimal import kinematic_cost, kinematic_optimal_control
+from .optimal import dynamic_cost, dynamic_optimal_control, kinematic_cost, kinematic_optimal_control
+from .direct import DirectProblem, direct_converged_cost, direct_problem, solve_direct
 from .solution import Solution
 from .bvp import DEFAULT_STARTS, VERIFY_TOL, CompiledProblem, build_solution, solve, verify
 from .bvp import compile as compile_problem
@@ -41,6 +42,16 @@ __all__ = [
     "simplify_expr",
     "identically_singular",
     "lagrange_dalembert",
+    "kinematic_lagrange_multipliers",
+    "kinematic_pmp",
+    "vakonomic",
+    "dynamic_classical",
+    "dynamic_cost",
+    "dynamic_optimal_control",
+    "solve_direct",
+    "direct_converged_cost",
+    "direct_problem",
+    "DirectProblem",
     "kinematic_cost",
     "kinematic_optimal_control",
     "to_casadi",

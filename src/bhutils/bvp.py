@@ -650,7 +650,7 @@ def _continuation(cp, T, M, K, V0, S, s_val, E, e_val, tol, max_iter, rng, ampli
 
 
 def _solve_one(cp, T, Vinit, S, s_val, E, e_val, tol, M, K, max_iter, max_nodes, check_singular, rng,
-               amplitude, L, on_singular):
+               amplitude, L, on_singular, continuation=True):
     V = Vinit.copy()
     V[S, 0] = s_val
     # Global phase on a coarse integration mesh (cheap), then the accurate mesh.
@@ -662,7 +662,7 @@ def _solve_one(cp, T, Vinit, S, s_val, E, e_val, tol, M, K, max_iter, max_nodes,
     if singular and on_singular == "raise":
         return _StartResult(V=V, K=K, M=M, cost=np.nan, ok=False, reason=reason, iterations=total_iter,
                             nfev=total_nfev, residual=rn, defect=np.nan, singular=True, strategy=strategy)
-    if reason:
+    if reason and continuation:
         first_reason = reason
         V, it, nfev, rn, reason = _continuation(cp, T, M, Kc, Vinit, S, s_val, E, e_val, tol_c, max_iter, rng,
                                                 amplitude, L)
@@ -797,7 +797,7 @@ def verify(solution: Solution, *, tol: float | None = None, mismatch_tol: float 
     ``solution.verification`` and returned) has ``terminal_mismatch`` (fixed
     end state → difference from ``end``), ``max_terminal_mismatch``,
     ``max_deviation`` (largest difference from the solution's states on its
-    mesh, relative to 1 + |x|), ``cost`` (∫ C dt of the re-integration),
+    mesh, relative to 1 + abs(x)), ``cost`` (∫ C dt of the re-integration),
     ``nfev`` and ``ok``.  ``solution.converged`` becomes True only if the
     solver succeeded, every boundary residual (recomputed from ``solution.x``)
     is ≤ ``tol`` and the terminal mismatch and the deviation are ≤ ``mismatch_tol``;
@@ -960,6 +960,10 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
     on_singular = options.pop("on_singular", "perturb")
     amplitude = float(options.pop("amplitude", 0.3))
     verify_tol = float(options.pop("verify_tol", VERIFY_TOL))
+    seeding = options.pop("seeding", "direct")
+    if seeding not in ("direct", "random"):
+        raise BHError("seeding must be 'direct' or 'random'")
+    direct_intervals = int(options.pop("direct_intervals", 12))
     if options:
         raise TypeError(f"unknown options: {sorted(options)}")
     if on_singular not in ("perturb", "raise"):
@@ -999,10 +1003,40 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
     user = None
     if guess is not None:
         user = _guess_from_user(guess, system, T, nodes)
+    seeds, seed_note, start_map = [], "random smooth guesses", []
+    if user is None and seeding == "direct":
+        seeds, seed_note, start_map = _direct_seeds(cp, T, start, end, nstarts, seed, fine, nodes,
+                                                    direct_intervals)
     results: list[_StartResult] = []
     singular_starts = 0
     attempts_log = []
-    for i in range(nstarts):
+    # Direct seeds first (one per distinct local minimum of the collocation NLP); random starts
+    # only if there are none or none of them converges.
+    plan = [("seed", V) for V in seeds] + [("random", i) for i in range(nstarts)]
+    for i, (kind, item) in enumerate(plan):
+        if kind == "random" and any(r.ok for r in results):
+            break
+        if kind == "seed":
+            rng = np.random.default_rng([seed, 1000 + i])
+            # A collocation seed is already close to an extremal: if Newton fails from it, the
+            # seed is not worth the (expensive) endpoint continuation.
+            # From the best seed Newton gets the full budget; the others, ranked by their collocation
+            # cost, are extremals worth listing only if Newton converges from them quickly.
+            res = _solve_one(cp, T, item, S, s_val, E, e_val, tol, M, K, max_iter if i == 0 else min(max_iter, 8),
+                             max_nodes, True, rng, amplitude, Lscale, on_singular, continuation=False)
+            res.strategy = "direct-collocation seed; " + (res.strategy or "")
+            results.append(res)
+            attempts_log.append({"start": i, "ok": res.ok, "cost": res.cost if res.ok else None,
+                                 "strategy": res.strategy, "iterations": res.iterations, "reason": res.reason,
+                                 "K": res.K})
+            if i == len(seeds) - 1:
+                # Progress per collocation start: the refined cost of the minimum it reached.
+                for j, k in enumerate(start_map):
+                    r = results[k] if k is not None else None
+                    report(j, r.cost if r is not None and r.ok else None,
+                           "collocation start failed" if r is None else (r.reason or "converged"))
+            continue
+        i = item
         rng = np.random.default_rng([seed, i])
         if user is not None and i == 0:
             V0 = user.copy()
@@ -1045,7 +1079,7 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
         if not any(abs(r.cost - d.cost) <= 1e-7 * (1 + abs(d.cost)) and _distance(r, d) < 1e-4 for d in distinct):
             distinct.append(r)
     info_base = {
-        "method": "indirect multiple shooting (RK8, Newton)", "starts": nstarts,
+        "method": "indirect multiple shooting (RK8, Newton)", "starts": len(results), "seeding": seed_note,
         "converged_starts": len(good), "singular_starts": singular_starts,
         "iterations": sum(r.iterations or 0 for r in results), "nfev": sum(r.nfev or 0 for r in results),
         "attempts": attempts_log,
@@ -1081,6 +1115,51 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
     if not sol.converged and raise_on_failure:
         raise ConvergenceError(f"the boundary-value problem did not converge: {sol.reason}", solution=sol)
     return sol
+
+
+def _direct_seeds(cp, T, start, end, nstarts, seed, fine, nodes, intervals):
+    """Initial guesses from a coarse direct collocation of the same problem, one per distinct minimum.
+
+    The collocation NLP (bhutils.direct, written independently of the necessary
+    conditions) is cheap and globalises well; its state path fixes the
+    coordinates (and velocities) of the guess, and the remaining states
+    (quasi-velocities, accelerations, multipliers) are recovered from the
+    necessary conditions by least squares.  Returns ([], reason) where the
+    problem cannot be transcribed (classical forms, no CasADi).
+    """
+    try:
+        from . import direct
+
+        dsol = direct.solve_direct(cp.system, T, start, end, parameters=cp.parameters, intervals=intervals,
+                                   starts=nstarts, seed=seed, raise_on_failure=False)
+    except Exception as exc:  # noqa: BLE001 - any failure just means: no seeds, use random starts
+        return [], f"random smooth guesses (direct seeding unavailable: {type(exc).__name__}: {exc})", []
+    extremals = [e for e in (dsol.extremals or []) if e.get("solution") is not None]
+    candidates = [e["solution"] for e in extremals] or [dsol]
+    # Which distinct minimum each collocation start reached (None: that start failed).
+    costs = dsol.info.get("start_costs") or [dsol.cost]
+    start_map = []
+    for c in costs:
+        match = [k for k, e in enumerate(extremals)
+                 if c is not None and abs(c - e["cost"]) <= 1e-7 * max(1.0, abs(e["cost"]))]
+        start_map.append(match[0] if match else (0 if not extremals and c is not None else None))
+    idx = {s: i for i, s in enumerate(cp.system.states)}
+    seeds = []
+    for c in candidates:
+        if c.cost is None or not np.all(np.isfinite(c.x)):
+            seeds.append(None)
+            continue
+        Xd = np.asarray(c.sol(fine)) if c.sol is not None else _resample(c.t, c.x, fine)
+        rows = {idx[sym]: Xd[k] for k, sym in enumerate(c.states) if sym in idx}
+        V = _resample(fine, _layered_guess(cp, fine, rows, np.zeros((cp.n, len(fine)))), nodes) if rows else None
+        seeds.append(V if V is not None and np.all(np.isfinite(V)) else None)
+    # Keep the start → seed map aligned with the seeds that survive.
+    keep = [k for k, V in enumerate(seeds) if V is not None]
+    renum = {k: j for j, k in enumerate(keep)}
+    start_map = [renum.get(k) if k is not None else None for k in start_map]
+    seeds = [seeds[k] for k in keep]
+    note = f"direct collocation seeds (LG3, {intervals} intervals, {nstarts} NLP starts, {len(seeds)} distinct minima)"
+    return seeds, note, start_map
 
 
 def _reverify(sol, verify_tol, tol):

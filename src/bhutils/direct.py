@@ -1,0 +1,872 @@
+"""Direct transcription: an independent cross-check of the Boltzmann–Hamel solutions.
+
+The indirect route of the paper derives necessary conditions (Theorems 1 and 2,
+with multipliers μ_σ) and solves a boundary-value problem.  This module never
+touches those conditions.  It transcribes the *original* optimal-control
+problem into a nonlinear program and hands it to IPOPT (through CasADi):
+
+* kinematic (§4): minimise ∫₀ᵀ C(q, w) dt subject to q̇ = Φ_I(q) w^I (the
+  control vector fields are the last n − m columns of Φ = Ψ⁻¹), q(0), q(T) given;
+* dynamic (§5): minimise ∫₀ᵀ g(q, q̇, Q) dt subject to q̇ = Φ_I u^I and the
+  Boltzmann–Hamel *mechanics* M(q, u) u̇ = Q − h(q, u) (eq. 5, from
+  :func:`bhutils.mechanics.boltzmann_hamel_terms`) with the free quasi-forces
+  Q_I as controls, q and u^I given at both ends.
+
+Discretisation: N uniform intervals, on each a state polynomial through the
+interval's left end and the ``degree`` Legendre–Gauss (LG) points, the dynamics
+collocated at the LG points, the controls one value per LG point, continuity at
+the interval ends, and the cost integrated by the LG quadrature.  The cost
+reported is that quadrature (order 2·degree in the interval length for smooth
+solutions), and :func:`direct_converged_cost` doubles N until it settles.
+
+Costate estimates
+-----------------
+The collocation constraints are written ``h f(X_kj, W_kj) − Σ_r C_rj X_kr = 0``
+and CasADi's Lagrangian is ``J + νᵀ g``.  Stationarity in the controls,
+``h B_j ∂L/∂w + h ν_kjᵀ ∂f/∂w = 0``, is the discrete form of
+``∂H/∂w = 0`` for the minimum-principle Hamiltonian ``H = L + pᵀ f``; hence
+the costate estimate at the LG point t_kj is ``p(t_kj) ≈ ν_kj / B_j`` with
+B_j the LG weight on [0, 1] (``Solution.costates[p_<state>]``, on the mesh; the
+raw LG-point values are in ``Solution.info["lg"]``).
+
+Relation to the paper's multipliers (kinematic problem, Theorem 1): the
+augmented cost ∫ C + μ_σ u^σ is a Lagrangian problem in q whose momentum is
+p_Lag = ∂C/∂u^I Ψ^I + μ_σ Ψ^σ, while the minimum principle has p = −p_Lag.
+Contracting with the columns of Φ,
+
+    μ_σ = −p · Φ_σ(q)      and      ∂C/∂u^I = −p · Φ_I(q),
+
+so ``Solution.costates[mu_σ]`` (= −p·Φ_σ for the coordinate costates) seeds μ_σ of
+the indirect solver and the second identity is a check (``info["stationarity"]``
+reports its largest violation).  For the dynamic problem the same contraction
+of the coordinate costates estimates Theorem 2's μ_σ (on the vertical disc it
+agrees with the indirect solution's constant μ₂ to about 1e-6 at N = 16).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import weakref
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import sympy as sp
+
+from .basis import QuasiBasis
+from .casadi_bridge import to_casadi
+from .errors import BHError, ConvergenceError, CostError, ShapeError, SymbolError
+from .system import FirstOrderSystem
+
+__all__ = [
+    "DirectProblem",
+    "direct_problem",
+    "solve_direct",
+    "direct_converged_cost",
+]
+
+
+# --------------------------------------------------------------------------- problem
+@dataclass(frozen=True, eq=False)
+class DirectProblem:
+    """The original optimal-control problem, ready for transcription.
+
+    Attributes
+    ----------
+    kind : str
+        ``"kinematic"``, ``"dynamic"`` or ``"system"`` (read off a FirstOrderSystem).
+    states, controls : tuple of Symbol
+        NLP states x (all fixed at both ends) and controls w.
+    rhs : sympy.Matrix or None
+        ẋ = f(x, w), when it is available in closed form (kinematic and system problems).
+    cost : sympy.Expr
+        The running cost in (x, w) (dynamic: in q, u^I, Q_I and possibly a^I, q̇).
+    parameters : tuple of Symbol
+        Symbols that need numbers.
+    basis : QuasiBasis or None
+        Known for problems built from a basis; used for the μ_σ estimates.
+    """
+
+    kind: str
+    states: tuple
+    controls: tuple
+    cost: Any
+    parameters: tuple = ()
+    rhs: Any = None
+    basis: Any = None
+    lagrangian: Any = None
+    defaults: Mapping = field(default_factory=dict)
+    _build: Callable | None = None
+
+    @property
+    def n_states(self) -> int:
+        return len(self.states)
+
+    @property
+    def n_controls(self) -> int:
+        return len(self.controls)
+
+    def casadi_functions(self, values: Mapping):
+        """CasADi functions f(x, w) and L(x, w) with the parameters fixed to ``values``."""
+        return self._build(self, values)
+
+
+def _symbols_by_name(group) -> dict:
+    return {str(s): s for s in group}
+
+
+def _kinematic_problem(basis: QuasiBasis, cost, defaults=None) -> DirectProblem:
+    if basis.n == basis.m:
+        raise CostError("there are no free quasi-velocities (m = n), so no controls")
+    C = sp.sympify(cost)
+    if C.free_symbols & set(basis.qdot):
+        C = basis.constrain(basis.to_quasi(C))
+    bad = C.free_symbols & set(basis.u_constrained)
+    if bad:
+        raise CostError(
+            f"the cost depends on the constrained quasi-velocities {sorted(map(str, bad))}; "
+            "only the free quasi-velocities (the controls w^I = u^I) may appear"
+        )
+    unknown = C.free_symbols - set(basis.q) - set(basis.u_free) - set(basis.parameters)
+    if unknown:
+        raise CostError(f"the cost mentions unknown symbols {sorted(map(str, unknown))}")
+    rhs = basis.Phi[:, basis.m :] * sp.Matrix(basis.u_free)
+
+    def build(prob, values):
+        import casadi as ca
+
+        p = [values[s] for s in prob.parameters]
+        fx = to_casadi(list(rhs), [basis.q, basis.u_free, prob.parameters], "f")
+        fl = to_casadi([C], [basis.q, basis.u_free, prob.parameters], "L")
+        x = ca.SX.sym("x", basis.n)
+        w = ca.SX.sym("w", basis.n - basis.m)
+        return (
+            ca.Function("f", [x, w], [fx(x, w, p)]),
+            ca.Function("L", [x, w], [fl(x, w, p)]),
+        )
+
+    return DirectProblem(
+        kind="kinematic", states=tuple(basis.q), controls=tuple(basis.u_free), cost=C,
+        parameters=tuple(basis.parameters), rhs=rhs, basis=basis, defaults=dict(defaults or {}),
+        _build=build,
+    )
+
+
+def _dynamic_problem(basis: QuasiBasis, lagrangian, cost, defaults=None, parameters=()) -> DirectProblem:
+    from .mechanics import boltzmann_hamel_terms
+
+    if basis.n == basis.m:
+        raise CostError("there are no free quasi-velocities (m = n), so no controls")
+    if lagrangian is None:
+        raise BHError("a dynamic problem needs the Lagrangian L(q, q̇)")
+    extra = tuple(s for s in parameters if s not in basis.parameters)
+    terms = boltzmann_hamel_terms(basis, lagrangian, extra)
+    params = tuple(basis.parameters) + extra
+    m, n, k = basis.m, basis.n, basis.n - basis.m
+    uf, Qf, af = basis.u_free, basis.Q[m:], basis.a[m:]
+    g = sp.sympify(cost)
+    if g.free_symbols & set(basis.qdot):
+        g = basis.to_quasi(g)
+    g = basis.constrain(g)
+    bad = g.free_symbols & (set(basis.u_constrained) | set(basis.Q[:m]))
+    if bad:
+        raise CostError(
+            f"the cost depends on {sorted(map(str, bad))}: constrained quasi-velocities vanish and "
+            "constraint quasi-forces are not controls"
+        )
+    unknown = g.free_symbols - set(basis.q) - set(uf) - set(Qf) - set(af) - set(params)
+    if unknown:
+        raise CostError(f"the cost mentions unknown symbols {sorted(map(str, unknown))}")
+    kin = basis.Phi[:, m:] * sp.Matrix(uf)
+    M_entries = [terms.M[i, j] for j in range(k) for i in range(k)]  # column-major for ca.reshape
+
+    def build(prob, values):
+        import casadi as ca
+
+        p = [values[s] for s in prob.parameters]
+        args = [basis.q, uf, params]
+        fq = to_casadi(list(kin), args, "kin")
+        fM = to_casadi(M_entries, args, "M")
+        fh = to_casadi(list(terms.h), args, "h")
+        fg = to_casadi([g], [basis.q, uf, Qf, af, params], "g")
+        x = ca.SX.sym("x", n + k)
+        w = ca.SX.sym("w", k)
+        q, u = x[:n], x[n:]
+        M = ca.reshape(fM(q, u, p), k, k)
+        acc = ca.solve(M, w - fh(q, u, p))
+        xdot = ca.vertcat(fq(q, u, p), acc)
+        return ca.Function("f", [x, w], [xdot]), ca.Function("L", [x, w], [fg(q, u, w, acc, p)])
+
+    return DirectProblem(
+        kind="dynamic", states=tuple(basis.q) + tuple(uf), controls=tuple(Qf), cost=g,
+        parameters=params, basis=basis, lagrangian=lagrangian, defaults=dict(defaults or {}),
+        _build=build,
+    )
+
+
+def _system_problem(system) -> DirectProblem:
+    """Read the original problem off a FirstOrderSystem of the optimal-control theorems.
+
+    The states fixed at both ends (q, and u^I for dynamic problems) are the NLP
+    states; the other symbols their right-hand sides mention (u^I, resp. a^I)
+    are the controls; ``system.cost`` is the running cost.  The multiplier and
+    costate equations of the theorem are ignored.
+    """
+    info = dict(system.info)
+    if info.get("basis") is not None and info.get("raw_cost", system.cost) is not None:
+        basis = info["basis"]
+        raw = info.get("raw_cost", system.cost)
+        if "kinematic" in str(info.get("formulation", "")):
+            return _kinematic_problem(basis, raw)
+        return _dynamic_problem(basis, info.get("lagrangian"), raw, parameters=system.parameters)
+    if system.cost is None:
+        raise CostError("the system has no cost integrand")
+    fixed = [s for s in system.states if s in set(system.fixed_start)]
+    if not fixed or set(system.fixed_start) != set(system.fixed_end):
+        raise BHError("a two-point problem needs the same states fixed at both ends")
+    rhs = sp.Matrix([system[s] for s in fixed])
+    cost = sp.sympify(system.cost)
+    used = (rhs.free_symbols | cost.free_symbols) - set(fixed) - set(system.parameters)
+    controls = tuple(s for s in system.states if s in used)
+    stray = used - set(controls)
+    if stray:
+        raise SymbolError(f"the system's equations mention non-state symbols {sorted(map(str, stray))}")
+    if not controls:
+        raise CostError("no controls found: the fixed states' equations mention no other state")
+    coupled = (rhs.free_symbols | cost.free_symbols) & (set(system.states) - set(fixed) - set(controls))
+    if coupled:  # pragma: no cover - cannot happen by construction
+        raise CostError(f"cost or kinematics depend on {sorted(map(str, coupled))}")
+    params = tuple(system.parameters)
+
+    def build(prob, values):
+        import casadi as ca
+
+        p = [values[s] for s in params]
+        fx = to_casadi(list(rhs), [fixed, controls, params], "f")
+        fl = to_casadi([cost], [fixed, controls, params], "L")
+        x = ca.SX.sym("x", len(fixed))
+        w = ca.SX.sym("w", len(controls))
+        return ca.Function("f", [x, w], [fx(x, w, p)]), ca.Function("L", [x, w], [fl(x, w, p)])
+
+    return DirectProblem(
+        kind="system", states=tuple(fixed), controls=controls, cost=cost, parameters=params,
+        rhs=rhs, _build=build,
+    )
+
+
+#: Built NLPs per problem (the NLP does not depend on the endpoints, which are bounds).
+_NLP_CACHE: "weakref.WeakKeyDictionary[DirectProblem, dict]" = weakref.WeakKeyDictionary()
+#: DirectProblem per input object (id → (weak reference, cost, lagrangian, kind, problem)).
+_PROBLEM_CACHE: dict = {}
+
+
+def direct_problem(problem, *, cost=None, lagrangian=None, kind: str | None = None) -> DirectProblem:
+    """Build (or reuse) the :class:`DirectProblem` of an input; see :func:`_direct_problem`."""
+    if isinstance(problem, DirectProblem):
+        return problem
+    entry = _PROBLEM_CACHE.get(id(problem))
+    if entry is not None:
+        ref, c, l, k, prob = entry
+        if ref() is problem and c is cost and l is lagrangian and k == kind:
+            return prob
+    prob = _direct_problem(problem, cost=cost, lagrangian=lagrangian, kind=kind)
+    try:
+        ref = weakref.ref(problem, lambda _r, key=id(problem): _PROBLEM_CACHE.pop(key, None))
+    except TypeError:  # tuples cannot be weakly referenced: not cached
+        return prob
+    _PROBLEM_CACHE[id(problem)] = (ref, cost, lagrangian, kind, prob)
+    return prob
+
+
+def _direct_problem(problem, *, cost=None, lagrangian=None, kind: str | None = None) -> DirectProblem:
+    """Build the :class:`DirectProblem` from any of the accepted inputs.
+
+    ``problem`` may be
+
+    * ``(basis, cost)`` — kinematic; ``(basis, lagrangian, cost)`` — dynamic;
+    * a :class:`~bhutils.basis.QuasiBasis` with ``cost=`` (and ``lagrangian=`` for dynamic);
+    * an :class:`~bhutils.examples.Example` — dynamic when its cost mentions the
+      quasi-forces ``basis.Q`` (or ``kind="dynamic"``), kinematic otherwise;
+    * a :class:`~bhutils.system.FirstOrderSystem` from ``kinematic_optimal_control``
+      or ``dynamic_optimal_control`` (see :func:`_system_problem`);
+    * a :class:`DirectProblem` (returned unchanged).
+    """
+    if kind not in (None, "kinematic", "dynamic"):
+        raise ValueError(f"kind must be 'kinematic' or 'dynamic'; got {kind!r}")
+    if isinstance(problem, DirectProblem):
+        return problem
+    if isinstance(problem, FirstOrderSystem):
+        return _system_problem(problem)
+    if isinstance(problem, tuple) and problem and isinstance(problem[0], QuasiBasis):
+        if len(problem) == 2:
+            return _kinematic_problem(problem[0], problem[1])
+        if len(problem) == 3:
+            return _dynamic_problem(problem[0], problem[1], problem[2])
+        raise ValueError("give (basis, cost) or (basis, lagrangian, cost)")
+    if isinstance(problem, QuasiBasis):
+        if cost is None:
+            raise CostError("solve_direct(basis, ...) needs cost=")
+        if kind == "dynamic" or (kind is None and lagrangian is not None):
+            return _dynamic_problem(problem, lagrangian, cost)
+        return _kinematic_problem(problem, cost)
+    if all(hasattr(problem, a) for a in ("basis", "cost", "values", "lagrangian")):  # an Example
+        B = problem.basis
+        C = problem.cost if cost is None else cost
+        dyn = kind == "dynamic" or (kind is None and bool(sp.sympify(C).free_symbols & set(B.Q)))
+        defaults = {"T": problem.T, "start": problem.start, "end": problem.end, "values": problem.values}
+        if dyn:
+            return _dynamic_problem(B, problem.lagrangian if lagrangian is None else lagrangian, C, defaults)
+        return _kinematic_problem(B, C, defaults)
+    raise TypeError(
+        "problem must be (basis, cost), (basis, lagrangian, cost), a QuasiBasis with cost=, "
+        f"an Example, a FirstOrderSystem or a DirectProblem; got {type(problem).__name__}"
+    )
+
+
+# --------------------------------------------------------------------------- solution
+# The result is a :class:`bhutils.solution.Solution` (the indirect solver's type):
+#   t, x        every interval's left end and its LG points, then T; the NLP states there
+#   sol(t)      the collocation polynomials
+#   controls    name → values on ``t`` (each interval's LG interpolant of its control values)
+#   costates    p_<state> (minimum-principle costates, ν/B_j) and, for problems built from a
+#               basis, the estimates μ_σ = −p_q·Φ_σ, keyed by ``basis.mu`` — interpolated onto ``t``
+#   info["lg"]  the raw LG-point data: t, controls, multipliers ν, costates p, mu
+class _Mesh:
+    """Lagrange interpolation on the LG collocation mesh."""
+
+    def __init__(self, T, N, tau, Xall, W):
+        self.T, self.N, self.tau = T, N, np.asarray(tau)
+        self.h = T / N
+        self.Xall = Xall  # (N, d+1, nx): left end then LG points
+        self.W = W  # (N, d, nw)
+
+    def _locate(self, t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        k = np.clip(np.floor(t / self.h).astype(int), 0, self.N - 1)
+        return t, k, t / self.h - k
+
+    @staticmethod
+    def _lagrange(nodes, s):
+        L = np.ones((len(nodes), len(s)))
+        for r, nr in enumerate(nodes):
+            for j, nj in enumerate(nodes):
+                if j != r:
+                    L[r] *= (s - nj) / (nr - nj)
+        return L
+
+    def eval_states(self, t):
+        scalar = np.ndim(t) == 0
+        t, k, s = self._locate(t)
+        nodes = np.concatenate([[0.0], self.tau])
+        L = self._lagrange(nodes, s)  # (d+1, len)
+        out = np.einsum("rk,krx->xk", L, self.Xall[k])
+        return out[:, 0] if scalar else out
+
+    def eval_controls(self, t, W=None):
+        """Interpolate values given at the LG points (the controls by default), shape (rows, len(t))."""
+        W = self.W if W is None else W
+        scalar = np.ndim(t) == 0
+        t, k, s = self._locate(t)
+        L = self._lagrange(self.tau, s)
+        out = np.einsum("rk,krx->xk", L, W[k])
+        return out[:, 0] if scalar else out
+
+    def lg_values(self, A):
+        """(rows, N·d) LG-point array → (N, d, rows) for :meth:`eval_controls`."""
+        return A.T.reshape(self.N, len(self.tau), A.shape[0])
+
+
+# --------------------------------------------------------------------------- transcription
+def _collocation_matrices(d: int):
+    import casadi as ca
+
+    tau = np.array(ca.collocation_points(d, "legendre"))
+    nodes = np.concatenate([[0.0], tau])
+    C = np.zeros((d + 1, d))
+    D = np.zeros(d + 1)
+    B = np.zeros(d + 1)
+    for r in range(d + 1):
+        coeffs = np.array([1.0])
+        for j in range(d + 1):
+            if j != r:
+                coeffs = np.convolve(coeffs, [1.0, -nodes[j]]) / (nodes[r] - nodes[j])
+        poly = np.poly1d(coeffs)
+        D[r] = poly(1.0)
+        dpoly = np.polyder(poly)
+        C[r] = [dpoly(tau[j]) for j in range(d)]
+        B[r] = np.polyint(poly)(1.0)
+    return tau, C, D, B[1:]
+
+
+def _endpoint_values(prob: DirectProblem, given, which: str) -> np.ndarray:
+    if given is None:
+        raise SymbolError(f"no {which} values given")
+    given = dict(given)
+    by_name = {}
+    for key, val in given.items():
+        by_name[str(key)] = val
+    names = [str(s) for s in prob.states]
+    missing = [nm for nm in names if nm not in by_name]
+    if missing:
+        raise SymbolError(f"the {which} point lacks values for {missing}; the states fixed at both ends are {names}")
+    extra = sorted(set(by_name) - set(names))
+    if extra:
+        raise SymbolError(f"the {which} point gives values for {extra}, which are not states {names} of this problem")
+    out = np.array([float(by_name[nm]) for nm in names])
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"the {which} values must be finite numbers")
+    return out
+
+
+def _parameter_values(prob: DirectProblem, given) -> dict:
+    given = dict(given or {})
+    by_name = {str(k): v for k, v in given.items()}
+    missing = [str(s) for s in prob.parameters if str(s) not in by_name]
+    if missing:
+        raise SymbolError(f"no numbers given for the parameters {missing} (pass parameters={{symbol: value}})")
+    return {s: float(by_name[str(s)]) for s in prob.parameters}
+
+
+class _Transcription:
+    """The NLP for one problem, horizon and grid; solvable from several guesses."""
+
+    def __init__(self, prob, values, T, x0, xT, N, degree, tol, max_iter, bounds, ipopt_options):
+        import casadi as ca
+
+        self.prob, self.T, self.N, self.d, self.tol = prob, float(T), int(N), int(degree), float(tol)
+        self.x0, self.xT = x0, xT
+        nx, nw, d = prob.n_states, prob.n_controls, self.d
+        self.nx, self.nw = nx, nw
+        self.f, self.L = prob.casadi_functions(values)
+        self.values = values
+        self.tau, C, D, B = _collocation_matrices(d)
+        self.B = B
+        h = self.T / N
+        self.h = h
+        K = N * d
+        nXb, nXc, nW = nx * (N + 1), nx * K, nw * K
+        self.sizes = (nXb, nXc, nW)
+        V = ca.MX.sym("V", nXb + nXc + nW)
+        Xb = ca.reshape(V[:nXb], nx, N + 1)
+        Xc = ca.reshape(V[nXb : nXb + nXc], nx, K)
+        W = ca.reshape(V[nXb + nXc :], nw, K)
+        IN = ca.DM.eye(N)
+        dX = ca.mtimes(Xb[:, :N], ca.kron(IN, ca.DM(C[0:1, :]))) + ca.mtimes(Xc, ca.kron(IN, ca.DM(C[1:, :])))
+        F = self.f.map(K)(Xc, W)
+        colloc = h * F - dX
+        Xend = Xb[:, :N] * D[0] + ca.mtimes(Xc, ca.kron(IN, ca.DM(D[1:].reshape(-1, 1))))
+        cont = Xb[:, 1:] - Xend
+        Lv = self.L.map(K)(Xc, W)
+        J = h * ca.mtimes(Lv, ca.DM(np.tile(B, N)))
+        g = ca.vertcat(ca.vec(colloc), ca.vec(cont))
+        self.ng_colloc = nx * K
+        opts = {
+            "print_time": False,
+            "expand": True,
+            "error_on_fail": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.tol": float(tol),
+            "ipopt.max_iter": int(max_iter),
+        }
+        for key, val in (ipopt_options or {}).items():
+            opts[key if "." in key else f"ipopt.{key}"] = val
+        self.solver = ca.nlpsol("direct", "ipopt", {"x": V, "f": J, "g": g}, opts)
+        self.ng = g.shape[0]
+        # bounds
+        lo_x = np.full(nx, -np.inf)
+        hi_x = np.full(nx, np.inf)
+        lo_w = np.full(nw, -np.inf)
+        hi_w = np.full(nw, np.inf)
+        for key, (lo, hi) in dict(bounds or {}).items():
+            nm = str(key)
+            sn = [str(s) for s in prob.states]
+            cn = [str(s) for s in prob.controls]
+            if nm in sn:
+                lo_x[sn.index(nm)], hi_x[sn.index(nm)] = lo, hi
+            elif nm in cn:
+                lo_w[cn.index(nm)], hi_w[cn.index(nm)] = lo, hi
+            else:
+                raise SymbolError(f"bounds given for {nm}, which is neither a state {sn} nor a control {cn}")
+        lbXb = np.tile(lo_x[:, None], (1, N + 1))
+        ubXb = np.tile(hi_x[:, None], (1, N + 1))
+        self.lbx = np.concatenate([lbXb.ravel("F"), np.tile(lo_x, K), np.tile(lo_w, K)])
+        self.ubx = np.concatenate([ubXb.ravel("F"), np.tile(hi_x, K), np.tile(hi_w, K)])
+        self.set_endpoints(x0, xT)
+        # times
+        self.t_b = np.linspace(0.0, self.T, N + 1)
+        self.t_c = (self.t_b[:N, None] + h * self.tau[None, :]).ravel()
+        # ẋ = f(x, 0) + ∂f/∂w(x) w for the affine systems here: fits control guesses
+        xs, ws = ca.SX.sym("x", nx), ca.SX.sym("w", nw)
+        fx = self.f(xs, ws)
+        zero = ca.DM.zeros(nw)
+        self.f_aff = ca.Function("faff", [xs], [ca.substitute(fx, ws, zero), ca.substitute(ca.jacobian(fx, ws), ws, zero)])
+
+    def set_endpoints(self, x0, xT):
+        """Fix X(0) = x0 and X(T) = xT (variable bounds: the NLP itself does not change)."""
+        self.x0, self.xT = np.asarray(x0, float), np.asarray(xT, float)
+        nx, N = self.nx, self.N
+        self.lbx[:nx] = self.ubx[:nx] = self.x0
+        self.lbx[nx * N : nx * (N + 1)] = self.ubx[nx * N : nx * (N + 1)] = self.xT
+
+    # guesses --------------------------------------------------------------
+    def guess_from(self, guess):
+        """Decision vector from a guess of the states; controls by least squares on ẋ ≈ f(x, w)."""
+        nx = self.nx
+        xfun = _state_function(guess, self.prob.states, self.T)
+        Xb = np.asarray(xfun(self.t_b), dtype=float)[:nx]
+        Xc = np.asarray(xfun(self.t_c), dtype=float)[:nx]
+        eps = 1e-6 * self.T
+        dXc = (np.asarray(xfun(np.minimum(self.t_c + eps, self.T)), dtype=float)[:nx]
+               - np.asarray(xfun(np.maximum(self.t_c - eps, 0.0)), dtype=float)[:nx]) / (2 * eps)
+        K = Xc.shape[1]
+        f0, Jw = self.f_aff.map(K)(Xc)
+        f0 = np.array(f0)
+        Jw = np.array(Jw).reshape(self.nx, K, self.nw).transpose(1, 0, 2)  # (K, nx, nw)
+        W = np.stack([np.linalg.lstsq(Jw[k], dXc[:, k] - f0[:, k], rcond=None)[0] for k in range(K)], axis=1)
+        Xb[:, 0], Xb[:, -1] = self.x0, self.xT
+        return np.concatenate([Xb.ravel("F"), Xc.ravel("F"), W.ravel("F")])
+
+    def default_guess(self, rng, amplitude, harmonics):
+        x0, xT, T = self.x0, self.xT, self.T
+        scale = max(1.0, float(np.max(np.abs(xT - x0))))
+        coef = amplitude * scale * rng.standard_normal((self.nx, harmonics))
+
+        def xfun(t):
+            s = np.atleast_1d(np.asarray(t, dtype=float)) / T
+            base = x0[:, None] + (xT - x0)[:, None] * s[None, :]
+            bump = sum(coef[:, j : j + 1] * np.sin((j + 1) * np.pi * s)[None, :] for j in range(harmonics))
+            return base + bump
+
+        return self.guess_from(xfun)
+
+    # solve ---------------------------------------------------------------
+    def solve(self, v0):
+        t0 = time.perf_counter()
+        res = self.solver(x0=v0, lbx=self.lbx, ubx=self.ubx, lbg=0.0, ubg=0.0)
+        elapsed = time.perf_counter() - t0
+        st = self.solver.stats()
+        return res, st, elapsed
+
+    def package(self, res, st, elapsed, extra_info, start, end, system):
+        from .solution import Solution
+
+        nx, nw, N, d = self.nx, self.nw, self.N, self.d
+        nXb, nXc, _ = self.sizes
+        K = N * d
+        V = np.array(res["x"]).ravel()
+        Xb = V[:nXb].reshape(N + 1, nx).T
+        Xc = V[nXb : nXb + nXc].reshape(K, nx).T
+        W = V[nXb + nXc :].reshape(K, nw).T
+        lam = np.array(res["lam_g"]).ravel()[: self.ng_colloc].reshape(K, nx).T
+        costates = lam / np.tile(self.B, N)[None, :]
+        Xall = np.concatenate([Xb[:, :N].T[:, None, :], Xc.T.reshape(N, d, nx)], axis=1)
+        mesh = _Mesh(self.T, N, self.tau, Xall, W.T.reshape(N, d, nw))
+        t = np.concatenate([np.concatenate([[self.t_b[k]], self.t_c[k * d : (k + 1) * d]]) for k in range(N)]
+                           + [[self.T]])
+        x = np.concatenate([np.concatenate([Xb[:, k : k + 1], Xc[:, k * d : (k + 1) * d]], axis=1)
+                            for k in range(N)] + [Xb[:, N:]], axis=1)
+        mu, stationarity = self._mu_estimate(Xc, W, costates)
+        on_mesh = lambda A: mesh.eval_controls(t, mesh.lg_values(A))  # noqa: E731
+        Wm = on_mesh(W)
+        controls = {str(c): Wm[i] for i, c in enumerate(self.prob.controls)}
+        pm = on_mesh(costates)
+        cost_dict = {sp.Symbol(f"p_{s}"): pm[i] for i, s in enumerate(self.prob.states)}
+        if mu is not None and mu.size:
+            mum = on_mesh(mu)
+            cost_dict.update({s: mum[i] for i, s in enumerate(self.prob.basis.mu)})
+        success = bool(st.get("success", False))
+        info = {
+            "method": "direct",
+            "kind": self.prob.kind,
+            "intervals": N,
+            "degree": d,
+            "mesh": len(t),
+            "iterations": int(st.get("iter_count", -1)),
+            "status": st.get("return_status", ""),
+            "time": elapsed,
+            "stationarity": stationarity,
+            "lg": {"t": self.t_c.copy(), "controls": W, "multipliers": lam, "costates": costates, "mu": mu},
+        }
+        info.update(extra_info)
+        sol = Solution(
+            t=t, x=x, states=tuple(self.prob.states), sol=mesh.eval_states, controls=controls,
+            cost=float(res["f"]), converged=success, reason="" if success else f"IPOPT: {info['status']}",
+            costates=cost_dict, message=str(info["status"]), info=info, system=system, T=self.T,
+            start=dict(zip(self.prob.states, map(float, self.x0))), end=dict(zip(self.prob.states, map(float, self.xT))),
+            parameters=dict(self.values), tol=self.tol, solver_success=success,
+        )
+        sol.boundary_residuals = {
+            s: {"start": float(x[i, 0] - self.x0[i]), "end": float(x[i, -1] - self.xT[i])}
+            for i, s in enumerate(self.prob.states)
+        }
+        return sol
+
+    def _mu_estimate(self, Xc, W, p):
+        B = self.prob.basis
+        if B is None:
+            return None, None
+        import casadi as ca
+
+        n, m = B.n, B.m
+        params = self.prob.parameters
+        vals = [self.values[s] for s in params]
+        cols = [B.Phi[i, j] for j in range(n) for i in range(n)]  # column-major
+        fPhi = to_casadi(cols, [B.q, params], "Phi")
+        qs = ca.SX.sym("q", n)
+        fPhi = ca.Function("Phi", [qs], [fPhi(qs, vals)])
+        Phi = np.array(fPhi.map(Xc.shape[1])(Xc[:n])).reshape(n, n, -1, order="F")
+        pq = p[:n]
+        quasi = -np.einsum("ik,ijk->jk", pq, Phi)  # −p·Φ_j at every LG point
+        mu = quasi[:m]
+        stationarity = None
+        if self.prob.kind == "kinematic":
+            xs, ws = ca.SX.sym("x", self.nx), ca.SX.sym("w", self.nw)
+            dL = ca.Function("dL", [xs, ws], [ca.gradient(self.L(xs, ws), ws)])
+            g = np.array(dL.map(Xc.shape[1])(Xc, W))
+            stationarity = float(np.max(np.abs(g - quasi[m:]))) if g.size else 0.0
+        return mu, stationarity
+
+
+def _state_function(guess, states, T):
+    """A function t ↦ array (len(states), len(t)) from a guess (see :func:`solve_direct`)."""
+    names = [str(s) for s in states]
+    if getattr(guess, "states", None) is not None and callable(getattr(guess, "sol", None)):
+        gnames = [str(s) for s in guess.states]
+        missing = [nm for nm in names if nm not in gnames]
+        if missing:
+            raise ShapeError(f"the guess Solution lacks the states {missing}")
+        rows = [gnames.index(nm) for nm in names]
+        Tg = float(getattr(guess, "T", T))
+        scale = Tg / T if np.isfinite(Tg) and Tg > 0 else 1.0
+
+        def from_solution(t):
+            X = np.asarray(guess.sol(np.clip(np.atleast_1d(t) * scale, 0.0, T * scale)), dtype=float)
+            return X.reshape(len(gnames), -1)[rows]
+
+        return from_solution
+    if not callable(guess):
+        raise ShapeError("guess must be a callable t ↦ states or a Solution")
+
+    def wrapped(t):
+        X = np.asarray(guess(np.atleast_1d(t)), dtype=float)
+        X = X.reshape(X.shape[0], -1)
+        if X.shape[0] < len(names):
+            raise ShapeError(f"guess(t) must return at least {len(names)} rows (states {names}); got {X.shape[0]}")
+        return X[: len(names)]
+
+    return wrapped
+
+
+# --------------------------------------------------------------------------- API
+def _check_T(T) -> float:
+    try:
+        Tf = float(T)
+    except (TypeError, ValueError):
+        raise ValueError(f"T must be a positive number; got {T!r}") from None
+    if not math.isfinite(Tf) or Tf <= 0:
+        raise ValueError(f"T must be a positive finite number; got {T!r}")
+    return Tf
+
+
+def _prepare(problem, T, start, end, parameters, cost, lagrangian, kind):
+    prob = direct_problem(problem, cost=cost, lagrangian=lagrangian, kind=kind)
+    dflt = prob.defaults
+    T = dflt.get("T") if T is None else T
+    start = dflt.get("start") if start is None else start
+    end = dflt.get("end") if end is None else end
+    if T is None:
+        raise ValueError("T is required")
+    Tf = _check_T(T)
+    x0 = _endpoint_values(prob, start, "start")
+    xT = _endpoint_values(prob, end, "end")
+    values = _parameter_values(prob, dflt.get("values") if parameters is None else parameters)
+    return prob, Tf, x0, xT, values
+
+
+def solve_direct(
+    problem,
+    T: float | None = None,
+    start: Mapping | None = None,
+    end: Mapping | None = None,
+    *,
+    cost=None,
+    lagrangian=None,
+    kind: str | None = None,
+    parameters: Mapping | None = None,
+    degree: int = 3,
+    intervals: int = 20,
+    tol: float = 1e-10,
+    max_iter: int = 3000,
+    guess=None,
+    starts: int = 1,
+    seed: int = 0,
+    perturbation: float = 0.1,
+    bounds: Mapping | None = None,
+    ipopt_options: Mapping | None = None,
+    raise_on_failure: bool = True,
+) -> "Solution":
+    """Solve the original optimal-control problem by LG direct collocation and IPOPT.
+
+    Parameters
+    ----------
+    problem
+        ``(basis, cost)`` (kinematic), ``(basis, lagrangian, cost)`` (dynamic), a
+        ``QuasiBasis`` with ``cost=``/``lagrangian=``, an ``Example`` (whose ``T``,
+        ``start``, ``end`` and ``values`` are the defaults), a ``FirstOrderSystem``
+        from ``kinematic_optimal_control``/``dynamic_optimal_control``, or a
+        :class:`DirectProblem`.
+    T : float
+        Horizon, > 0.
+    start, end : mapping
+        Values of every NLP state (q; and u^I for dynamic problems), keyed by symbol or name.
+    parameters : mapping
+        A number for every parameter symbol (default: the Example's ``values``).
+    degree : int
+        Number of Legendre–Gauss points per interval (3 by default).
+    intervals : int
+        Number N of uniform intervals.
+    tol : float
+        IPOPT's tolerance.
+    guess : callable, optional
+        t ↦ states (array of shape (n_states,) or (n_states, len(t)); extra rows are
+        ignored, so an indirect solution's interpolant (q first, then u, …) can be
+        passed).  Controls are fitted by least squares to ẋ = f(x, w).
+    starts : int
+        Number of initial guesses; the first is the straight line between the
+        endpoints plus a small seeded random sine bump (``perturbation`` × scale),
+        the others larger random two-harmonic bumps.  The best converged local
+        minimum is returned; ``info["start_costs"]`` lists all.
+    seed : int
+        Seed of the random guesses.
+    bounds : mapping
+        Optional {state or control: (lo, hi)}.
+    ipopt_options : mapping
+        Extra IPOPT options (``"max_cpu_time"``, …); ``"ipopt."`` is prefixed when missing.
+    raise_on_failure : bool
+        Raise :class:`~bhutils.errors.ConvergenceError` (carrying the best attempt)
+        when no start converges; otherwise return it with ``converged=False``.
+
+    Returns
+    -------
+    bhutils.solution.Solution
+        States (q; and u^I for dynamic problems) on the mesh (interval ends and LG
+        points), ``sol(t)`` the collocation polynomials, ``controls`` by name,
+        ``cost`` the LG quadrature, ``costates`` the estimates p_<state> and μ_σ
+        (see the module docstring), ``extremals`` the distinct local minima of a
+        multistart (best first), and ``info``: ``method="direct"``, ``kind``,
+        ``intervals``, ``degree``, ``iterations``, ``status`` (IPOPT's),
+        ``time`` (IPOPT, best start), ``build_time``, ``total_time``,
+        ``start_costs`` (None for a failed start), ``stationarity`` (kinematic:
+        the largest absolute value of ∂C/∂u^I + p·Φ_I), ``lg`` (LG-point arrays).
+
+    Examples
+    --------
+    >>> from bhutils import examples
+    >>> E = examples.heisenberg(a=1.0, T=1.0)
+    >>> sol = solve_direct(E, intervals=8)
+    >>> round(sol.cost, 4)  # π|a|/T
+    3.1416
+    """
+    if isinstance(degree, bool) or not isinstance(degree, (int, np.integer)) or degree < 1:
+        raise ValueError(f"degree must be a positive int; got {degree!r}")
+    if isinstance(intervals, bool) or not isinstance(intervals, (int, np.integer)) or intervals < 1:
+        raise ValueError(f"intervals must be a positive int; got {intervals!r}")
+    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
+        raise ValueError(f"starts must be a positive int; got {starts!r}")
+    prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, cost, lagrangian, kind)
+    t_build = time.perf_counter()
+    key = (tuple(sorted((str(k), v) for k, v in values.items())), Tf, int(intervals), int(degree), float(tol),
+           int(max_iter), repr(sorted((str(k), tuple(v)) for k, v in dict(bounds or {}).items())),
+           repr(sorted(dict(ipopt_options or {}).items())))
+    cache = _NLP_CACHE.setdefault(prob, {})
+    tr = cache.get(key)
+    if tr is None:
+        tr = _Transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, bounds, ipopt_options)
+        if len(cache) >= 8:
+            cache.pop(next(iter(cache)))
+        cache[key] = tr
+    else:
+        tr.set_endpoints(x0, xT)
+    build_time = time.perf_counter() - t_build
+    rng = np.random.default_rng(seed)
+    attempts = []
+    for i in range(starts):
+        if i == 0 and guess is not None:
+            v0 = tr.guess_from(guess)
+        elif i == 0:
+            v0 = tr.default_guess(rng, perturbation, 1)
+        else:
+            v0 = tr.default_guess(rng, 0.5, 2)
+        res, st, el = tr.solve(v0)
+        attempts.append((res, st, el))
+    costs = [float(r["f"]) if s.get("success", False) else None for r, s, _ in attempts]
+    ok = [i for i, c in enumerate(costs) if c is not None]
+    best = min(ok, key=lambda i: costs[i]) if ok else min(range(starts), key=lambda i: float(attempts[i][0]["f"]))
+    system = problem if isinstance(problem, FirstOrderSystem) else None
+    extra = {"start_costs": costs, "best_start": best, "starts": starts, "build_time": build_time,
+             "total_time": build_time + sum(a[2] for a in attempts)}
+    res, st, el = attempts[best]
+    sol = tr.package(res, st, el, extra, start, end, system)
+    order = sorted(ok, key=lambda i: costs[i])
+    extremals = []
+    for i in order:
+        if any(abs(costs[i] - e["cost"]) <= 1e-7 * max(1.0, abs(e["cost"])) for e in extremals):
+            continue
+        s_i = sol if i == best else tr.package(*attempts[i], dict(extra, best_start=i), start, end, system)
+        extremals.append({"cost": costs[i], "start": i, "solution": s_i})
+    sol.extremals = extremals
+    if not sol.converged and raise_on_failure:
+        raise ConvergenceError(
+            f"IPOPT did not converge from any of {starts} start(s) (status {sol.info['status']!r}, "
+            f"N = {intervals}, degree = {degree})",
+            solution=sol,
+        )
+    return sol
+
+
+def direct_converged_cost(
+    problem,
+    T: float | None = None,
+    start: Mapping | None = None,
+    end: Mapping | None = None,
+    *,
+    rel_tol: float = 1e-6,
+    intervals: int = 4,
+    max_intervals: int = 1024,
+    **kwargs,
+) -> "Solution":
+    """Double N from ``intervals`` until the LG cost changes by less than ``rel_tol`` (relative).
+
+    Each solve after the first is warm-started from the previous solution.
+    Returns the finest solution; ``info["history"]`` holds [(N, cost), ...] and
+    ``info["cost_change"]`` the last relative change.  Raises
+    :class:`~bhutils.errors.ConvergenceError` if ``max_intervals`` is passed first.
+    """
+    if not rel_tol > 0:
+        raise ValueError("rel_tol must be positive")
+    history = []
+    prev = None
+    N = int(intervals)
+    kwargs = dict(kwargs)
+    prob = direct_problem(problem, cost=kwargs.pop("cost", None), lagrangian=kwargs.pop("lagrangian", None),
+                          kind=kwargs.pop("kind", None))
+    while True:
+        sol = solve_direct(prob, T, start, end, intervals=N, **kwargs)
+        history.append((N, sol.cost))
+        if prev is not None:
+            change = abs(sol.cost - prev.cost) / max(abs(sol.cost), 1e-300)
+            if change < rel_tol:
+                sol.info.update(history=history, cost_change=change)
+                return sol
+        if 2 * N > max_intervals:
+            sol.info.update(history=history)
+            raise ConvergenceError(
+                f"the direct cost did not settle to {rel_tol:g} by N = {N}: history {history}", solution=sol
+            )
+        prev = sol
+        kwargs["guess"] = sol
+        kwargs["starts"] = 1
+        N *= 2
