@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import datetime
 import os
-import platform
 import statistics
 import sys
 import time
@@ -13,6 +11,8 @@ import time
 _SRC = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "src")
 if _SRC not in sys.path:
     sys.path.insert(0, _SRC)
+
+from bhutils.compare import machine_description  # noqa: E402
 
 
 def paper_examples():
@@ -44,23 +44,7 @@ def median_time(fn, runs: int = 5, warmup: int = 1):
 
 def machine() -> str:
     """One Markdown paragraph: cores, CPU model, versions, date."""
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    versions = [f"python {platform.python_version()}"]
-    for mod in ("casadi", "scipy", "numpy", "sympy"):
-        try:
-            versions.append(f"{mod} {__import__(mod).__version__}")
-        except ImportError:
-            versions.append(f"{mod} (not installed)")
-    return (f"Machine: {os.cpu_count()} cores (nproc), {cpu}; {', '.join(versions)}; "
-            f"{datetime.datetime.now().astimezone().isoformat(timespec='seconds')}.")
+    return machine_description()
 
 
 def write_markdown(path: str | None, text: str) -> None:

@@ -116,7 +116,7 @@ def identically_singular(M: sp.MatrixBase, samples: int = 3, seed: int = 0) -> b
         point = {s: sp.Float(rng.uniform(0.3, 1.3), 30) for s in syms}
         try:
             val = complex(M.subs(point).evalf(30).det())
-        except (TypeError, ValueError, ZeroDivisionError):
+        except (TypeError, ValueError, ZeroDivisionError, RecursionError):
             continue
         if abs(val) > 1e-12:
             return False
