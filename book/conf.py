@@ -60,6 +60,8 @@ nb_execution_timeout = 600
 nb_execution_raise_on_error = True
 nb_execution_show_tb = True
 nb_merge_streams = True
+# Markdown that cells display (tables of results) is MyST, so pipe tables and math render.
+nb_render_markdown_format = "myst"
 # myst-nb would otherwise load the widget manager from a CDN on widget pages.
 nb_ipywidgets_js = {}
 
