@@ -56,7 +56,6 @@ from __future__ import annotations
 import time
 import weakref
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -411,10 +410,7 @@ def _default_guess(cp, T, start, end, rng, amplitude, nodes_fine):
     L = max(float(span.max()) if span.size else 0.0, 0.1)
     rows = {}
     for j, c in enumerate(coords):
-        pert = np.zeros_like(tau)
-        for kk in range(1, 4):
-            pert += rng.standard_normal() * np.sin(np.pi * tau) * np.sin(kk * np.pi * tau) / kk
-        rows[idx[c]] = q0[j] + (q1[j] - q0[j]) * blend + amplitude * L * pert
+        rows[idx[c]] = q0[j] + (q1[j] - q0[j]) * blend + amplitude * L * _bump(rng, tau)
     fill = np.zeros((cp.n, len(nodes_fine)))
     free = [i for i in range(cp.n) if i not in rows]
     fill[free] = 0.1 * amplitude * rng.standard_normal((len(free), 1))
@@ -484,7 +480,6 @@ def _newton(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, check_singular, p
     h = T / (M * K)
     endjac = core.mapped(K, M, "endjac")
     endf = core.mapped(K, M, "end")
-    nfev = 0
 
     def evaluate(Vt):
         xe, _ = endf(Vt, cp.p, h)

@@ -53,7 +53,7 @@ def lagrange_dalembert(
     L = sp.sympify(lagrangian)
     basis.check_symbols("The Lagrangian", L, basis.qdot, parameters)
     n, m = basis.n, basis.m
-    q, qd = sp.Matrix(basis.q), sp.Matrix(basis.qdot)
+    qd = sp.Matrix(basis.qdot)
     lam = sp.Matrix([sp.Symbol(f"lambda_{k}") for k in basis.labels[:m]])
     F = sp.zeros(n, 1) if forces is None else sp.Matrix(list(forces))
     if F.shape != (n, 1):

@@ -58,6 +58,7 @@ import sympy as sp
 from .basis import QuasiBasis
 from .casadi_bridge import to_casadi
 from .errors import BHError, ConvergenceError, CostError, ShapeError, SymbolError
+from .solution import Solution
 from .system import FirstOrderSystem
 
 __all__ = [
@@ -551,8 +552,6 @@ class _Transcription:
         return res, st, elapsed
 
     def package(self, res, st, elapsed, extra_info, start, end, system):
-        from .solution import Solution
-
         nx, nw, N, d = self.nx, self.nw, self.N, self.d
         nXb, nXc, _ = self.sizes
         K = N * d

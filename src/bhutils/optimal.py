@@ -109,7 +109,7 @@ def kinematic_optimal_control(basis: QuasiBasis, cost) -> FirstOrderSystem:
     """
     C = kinematic_cost(basis, cost)
     n, m = basis.n, basis.m
-    uf, mu, gamma = basis.u_free, basis.mu, basis.gamma
+    uf, mu = basis.u_free, basis.mu
     if n == m:
         raise CostError("there are no free quasi-velocities (m = n), so no controls")
     H = sp.hessian(C, uf)
