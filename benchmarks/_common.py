@@ -24,7 +24,7 @@ def paper_examples():
         "vertical disc (kinematic)": (examples.vertical_disc(), "kinematic"),
         "falling disc (kinematic)": (examples.falling_disc(), "kinematic"),
         "vertical disc (dynamic)": (examples.vertical_disc(dynamic=True), "dynamic"),
-        "rigid sphere": (examples.rigid_body(), "dynamic"),
+        "rigid sphere": (examples.rigid_body(inertia=(1, 1, 1)), "dynamic"),
         "asymmetric body (1, 2, 3)": (examples.rigid_body(inertia=(1, 2, 3)), "dynamic"),
     }
 

@@ -10,6 +10,7 @@ import pytest
 import sympy as sp
 
 from bhutils import examples as E
+from bhutils import bvp as bvp_module
 from bhutils.bvp import compile, solve, verify
 from bhutils.errors import BHError, ConvergenceError, ShapeError, SingularError, SymbolError
 from bhutils.optimal import dynamic_optimal_control, kinematic_optimal_control
@@ -309,3 +310,24 @@ def test_plot(heis_solution):
     fig, ax = plt.subplots()
     assert heis_solution.plot(ax=ax) is fig
     plt.close(fig)
+
+
+def test_finer_collocation_seeds_when_the_coarse_ones_fail(heis, monkeypatch):
+    """If Newton converges from no coarse collocation seed, a finer collocation seeds it again."""
+    ex, cp = heis
+    real = bvp_module._direct_seeds
+    calls = []
+
+    def coarse_seeds_are_useless(cp_, T, start, end, nstarts, seed, fine, nodes, intervals, tol):
+        calls.append((intervals, tol))
+        seeds, note, start_map = real(cp_, T, start, end, nstarts, seed, fine, nodes, intervals, tol)
+        if len(calls) == 1:  # the coarse call: a seed from which Newton cannot converge
+            seeds = [np.full_like(seeds[0], 1e6)]
+        return seeds, note, start_map
+
+    monkeypatch.setattr(bvp_module, "_direct_seeds", coarse_seeds_are_useless)
+    sol = solve(cp, 1.0, ex.start, ex.end)
+    assert [c[0] for c in calls] == [3, 12] and calls[1][1] <= 1e-8
+    assert sol.converged and abs(sol.cost - math.pi) <= 1e-9 * math.pi
+    assert "after those failed" in sol.info["seeding"]
+    assert [a["ok"] for a in sol.info["attempts"]] == [False, True]

@@ -17,6 +17,8 @@ API_MODULES = [
     "optimal",
     "classical",
     "bvp",
+    "shooting",
+    "native",
     "direct",
     "plotting",
 ]

@@ -8,29 +8,44 @@ multipliers μ, costates) are unknown at both ends.  :func:`solve` finds such
 extremals.
 
 Indirect method (default, ``method="indirect"``)
-    Multiple shooting: [0, T] is cut into ``segments`` pieces; on each the
-    right-hand side (translated once from sympy to CasADi) is integrated by a
-    fixed-step explicit Runge–Kutta method of order 8 (the Dormand–Prince
-    8(5,3) tableau), unrolled into one CasADi expression whose exact Jacobian
-    CasADi differentiates.  The unknowns are the states at the segment nodes;
-    the equations are the boundary conditions and the continuity of the
-    segments.  They are solved by a damped Newton method with rank-revealing
-    least-squares steps (the Heisenberg extremals come in a one-parameter
-    family, so the Jacobian is singular at the solution) and a
-    Levenberg–Marquardt fallback.  After convergence the step is halved on
-    each segment once to estimate the integration error; the mesh is refined
-    until that estimate is below ``tol / 10``.  The cost ∫ C dt is integrated
-    with the states by the same order-8 method.
+    Multiple shooting: [0, T] is cut into ``segments`` pieces (16 by default);
+    on each the right-hand side (translated once from sympy to CasADi) is
+    integrated by ``steps`` fixed steps of the explicit Runge–Kutta method of
+    order 8 with the Dormand–Prince 8(5,3) tableau.  One step of all segments,
+    with its transition matrix propagated exactly through the stages, is a
+    CasADi function compiled to machine code once per machine
+    (:mod:`bhutils.shooting`, :mod:`bhutils.native`).  The unknowns are the
+    states at the segment nodes; the equations are the boundary conditions
+    and the continuity of the segments.  Newton's method solves them: each
+    linear system is condensed onto the free initial values (an |end| × |end|
+    system, solved by truncated SVD: the Heisenberg extremals come in a
+    one-parameter family, so the Jacobian is singular at the solution), with
+    a backtracking line search, a Levenberg–Marquardt fallback and the full
+    block system when condensing is unstable.  A first phase uses half the
+    steps; after it, and after every mesh refinement, the last factorisation
+    is reused (chord steps) while it still contracts.  After convergence the
+    steps are halved once to estimate the integration error; the mesh is
+    refined until that estimate is below ``tol / 10``.  The cost ∫ C dt is
+    integrated with the states by the same order-8 method.
 
 Starting guesses (``guess=None``)
-    Coordinates: a smooth blend from ``start`` to ``end`` plus a random smooth
-    perturbation (deterministic given ``seed``).  The other states are then
-    recovered layer by layer by pointwise least squares on the equations
-    themselves: a state whose equation involves unknown states fixes them
-    from its finite-difference derivative (q̇ = Φu gives u; u̇ = a gives a;
-    eq. 9 or 13 gives the multipliers μ).  ``starts`` diverse perturbations are
-    tried and the cheapest converged extremal is returned; the distinct ones
-    are listed in ``Solution.extremals``.
+    The default (``seeding="direct"``) solves the original problem by a coarse
+    Legendre–Gauss collocation (:func:`bhutils.direct.solve_direct`, written
+    independently of the necessary conditions; 3 intervals, IPOPT tolerance
+    10⁻²) from ``starts`` guesses (1 by default: the straight line between the
+    endpoints with a small smooth bump; more give larger random bumps).  Each
+    distinct local minimum of the NLP seeds Newton: a direct method descends
+    the cost, so it lands near a minimum rather than near any extremal.  If
+    Newton converges from none of them, a finer, tighter collocation (4× the
+    intervals, tolerance 10⁻⁸) seeds it again, and only then random guesses:
+    the coordinates blend smoothly from ``start`` to ``end`` plus a random
+    smooth perturbation (deterministic given ``seed``).  In every case the
+    states the guess lacks are recovered layer by layer by pointwise least
+    squares on the equations themselves: a state whose equation involves
+    unknown states fixes them from its finite-difference derivative (q̇ = Φu
+    gives u; u̇ = a gives a; eq. 9 or 13 gives the multipliers μ).  The
+    cheapest converged extremal is returned; the distinct ones are listed in
+    ``Solution.extremals``.
 
 Singular starts
     At the straight-line Heisenberg guess (u ≡ 0, μ = 0) z(T) is insensitive
@@ -43,7 +58,7 @@ Singular starts
 
 Verification
     :func:`verify` re-integrates the solution from its initial state with
-    ``solve_ivp`` (DOP853, rtol 1e-11, atol 1e-12) and compares the end state
+    ``solve_ivp`` (LSODA, rtol 1e-11, atol 1e-12) and compares the end state
     with ``end`` and the whole trajectory with the solver's one.
 
 ``method="solve_bvp"`` is a reference path through :func:`scipy.integrate.solve_bvp`
@@ -62,7 +77,8 @@ import sympy as sp
 
 from .errors import BHError, ConvergenceError, ShapeError, SingularError, SymbolError
 from .solution import Solution
-from .system import FirstOrderSystem
+from .shooting import PointKernels, SegmentKernels
+from .system import FirstOrderSystem, symbol_name
 
 __all__ = ["solve", "compile", "verify", "build_solution", "CompiledProblem", "Solution",
            "VERIFY_TOL", "DEFAULT_STARTS"]
@@ -70,21 +86,15 @@ __all__ = ["solve", "compile", "verify", "build_solution", "CompiledProblem", "S
 #: Terminal mismatch of the re-integration below which a solution counts as verified.
 VERIFY_TOL = 1e-6
 #: Number of diverse starts used when ``starts`` is not given.
-DEFAULT_STARTS = 6
+DEFAULT_STARTS = 1
 
 _DEBUG = False
+_METHOD_VERIFY = "LSODA"
 _RTOL_VERIFY = 1e-11
 _ATOL_VERIFY = 1e-12
 
 
 # ----------------------------------------------------------------------------- compilation
-def _rk8_tableau():
-    from scipy.integrate._ivp import dop853_coefficients as d
-
-    s = d.N_STAGES
-    return np.asarray(d.A[:s, :s], dtype=float), np.asarray(d.B[:s], dtype=float)
-
-
 class CompiledProblem:
     """A system translated to CasADi once, with its parameter values bound.
 
@@ -160,7 +170,6 @@ class _Core:
         self.FJ = ca.Function("FJ", [x, p], [f, Jf])
         self.FdF = ca.Function("FdF", [x, p], [f, ca.mtimes(Jf, f)])
         self.out = ca.Function("out", [x, p], [u, c])
-        self._seg: dict = {}
         self._maps: dict = {}
         self.deps = self._dependencies()
 
@@ -168,57 +177,42 @@ class _Core:
         s = self.system
         index = {x: i for i, x in enumerate(s.states)}
         if s.mass is not None:
-            every = set(range(self.n))
-            return [every - {i} if False else every for i in range(self.n)]
+            # ẋ comes from a linear solve: every state may enter every equation.
+            return [set(range(self.n)) for _ in range(self.n)]
         return [{index[v] for v in e.free_symbols if v in index} for e in s.rhs]
 
-    def segment(self, K: int) -> dict:
-        """Unrolled K-step RK8 map of one segment, with and without the Jacobian."""
-        if K in self._seg:
-            return self._seg[K]
-        ca = self.ca
-        A, B = _rk8_tableau()
-        x0 = ca.SX.sym("x0", self.n)
-        h = ca.SX.sym("h")
-        p = self.p
-        xa = ca.vertcat(x0, ca.SX(0))
-        traj = [xa]
-        stages = len(B)
-        for _ in range(K):
-            ks = []
-            for i in range(stages):
-                xi = xa
-                for j in range(i):
-                    if A[i, j] != 0.0:
-                        xi = xi + (h * A[i, j]) * ks[j]
-                ks.append(self.Faug(xi[: self.n], p))
-            incr = 0
-            for i in range(stages):
-                if B[i] != 0.0:
-                    incr = incr + B[i] * ks[i]
-            xa = xa + h * incr
-            traj.append(xa)
-        xe, ce = xa[: self.n], xa[self.n]
-        X = ca.horzcat(*traj)
-        fns = {
-            "end": ca.Function(f"seg{K}", [x0, p, h], [xe, ce]),
-            "endjac": ca.Function(f"segjac{K}", [x0, p, h], [xe, ca.jacobian(xe, x0), ce]),
-            "traj": ca.Function(f"traj{K}", [x0, p, h], [X[: self.n, :], X[self.n, :]]),
-        }
-        self._seg[K] = fns
-        return fns
+    def layers(self, known: frozenset) -> list[tuple[list[int], list[int]]]:
+        """The order in which a guess recovers states from ``known`` ones (see ``_layered_guess``).
 
-    def mapped(self, K: int, M: int, what: str):
-        key = (K, M, what)
+        Each layer is (E, U): the known states E whose equations involve the
+        still-unknown states U, which the layer fixes.  Cached per starting set.
+        """
+        key = ("layers", known)
         if key not in self._maps:
-            self._maps[key] = self.segment(K)[what].map(M)
+            plan, have = [], set(known)
+            for _ in range(self.n):
+                E = sorted(i for i in have if self.deps[i] - have)
+                U = sorted(set().union(*(self.deps[i] - have for i in E))) if E else []
+                if not U:
+                    break
+                plan.append((E, U))
+                have |= set(U)
+            self._maps[key] = plan
         return self._maps[key]
 
-    def fmap(self, what: str, k: int):
-        key = ("f", what, k)
+    def kernels(self, M: int) -> SegmentKernels:
+        """The compiled shooting kernels for M segments (built once per M)."""
+        key = ("segments", int(M))
         if key not in self._maps:
-            self._maps[key] = getattr(self, what).map(k)
+            self._maps[key] = SegmentKernels(self, M)
         return self._maps[key]
+
+    @property
+    def points(self) -> PointKernels:
+        """The compiled point-wise kernels (built once)."""
+        if "points" not in self._maps:
+            self._maps["points"] = PointKernels(self)
+        return self._maps["points"]
 
 
 _CORES: dict[int, tuple] = {}
@@ -248,11 +242,11 @@ def _system_of(problem) -> FirstOrderSystem:
 
 def _parameter_values(system: FirstOrderSystem, parameters: Mapping | None) -> dict:
     given = dict(parameters or {})
-    byname = {str(s): s for s in system.parameters}
+    byname = {symbol_name(s): s for s in system.parameters}
     values = {}
     unknown = []
     for k, v in given.items():
-        sym = k if k in system.parameters else byname.get(str(k))
+        sym = k if k in system.parameters else byname.get(symbol_name(k))
         if sym is None:
             unknown.append(str(k))
             continue
@@ -299,10 +293,10 @@ def _check_T(T) -> float:
 def _check_boundary(system: FirstOrderSystem, values: Mapping, fixed: Sequence, which: str) -> dict:
     if not isinstance(values, Mapping):
         raise BHError(f"{which} must be a dict {{state symbol: number}}; got {type(values).__name__}")
-    byname = {str(s): s for s in system.states}
+    byname = {symbol_name(s): s for s in system.states}
     out, unknown, extra = {}, [], []
     for k, v in values.items():
-        sym = k if k in system.states else byname.get(str(k))
+        sym = k if k in system.states else byname.get(symbol_name(k))
         if sym is None:
             unknown.append(str(k))
             continue
@@ -362,8 +356,14 @@ def _resample(tg, X, t):
 
 
 def _layered_guess(cp: CompiledProblem, tg: np.ndarray, coords: dict[int, np.ndarray],
-                   fill: np.ndarray) -> np.ndarray:
-    """States on the grid tg: coordinates given, the rest by pointwise least squares, layer by layer."""
+                   fill: np.ndarray, iterations: int = 2, reg: float = 1e-2) -> np.ndarray:
+    """States on the grid tg: coordinates given, the rest by pointwise least squares, layer by layer.
+
+    Each layer takes ``iterations`` regularised Gauss–Newton steps, damped
+    towards the previous values with weight ``reg`` (relative to the mean
+    squared sensitivity): strong damping for random guesses, whose finite
+    differences are rough; one lightly damped step for collocation seeds.
+    """
     core = cp.core
     n = core.n
     X = np.array(fill, dtype=float)
@@ -371,30 +371,36 @@ def _layered_guess(cp: CompiledProblem, tg: np.ndarray, coords: dict[int, np.nda
     for i, row in coords.items():
         X[i] = row
     k = len(tg)
-    FJ = core.fmap("FJ", k)
-    for _ in range(n):
-        E = sorted(i for i in known if core.deps[i] - known)
-        U = sorted(set().union(*(core.deps[i] - known for i in E))) if E else []
-        if not U:
-            break
-        Xdot = np.gradient(X[E], tg, axis=1, edge_order=2)
+    for E, U in core.layers(frozenset(known)):
+        Xdot = _derivative(X[E], tg)
         X0U = X[U].copy()
-        for _gn in range(3):
-            Fv, Jv = FJ(X, cp.p)
-            Fv = np.asarray(Fv)
-            Jv = np.asarray(Jv).reshape(n, n, k, order="F").transpose(2, 0, 1)  # (k, n, n)
+        for _gn in range(iterations):
+            Fv, Jv = core.points.pointwise("fj", X, cp.p)
+            Jv = Jv.reshape(n, n, k, order="F").transpose(2, 0, 1)  # (k, n, n)
             res = Fv[E] - Xdot  # (|E|, k)
             Amat = Jv[:, E][:, :, U]  # (k, |E|, |U|)
             AtA = np.einsum("kei,kej->kij", Amat, Amat)
             scale = np.trace(AtA, axis1=1, axis2=2).mean() / len(U) + 1e-300
-            reg = 1e-2 * scale + 1e-12
-            Atb = np.einsum("kei,ek->ki", Amat, -res) - reg * (X[U] - X0U).T
-            delta = np.linalg.solve(AtA + reg * np.eye(len(U)), Atb[..., None])[..., 0]
+            lam = reg * scale + 1e-12
+            Atb = np.einsum("kei,ek->ki", Amat, -res) - lam * (X[U] - X0U).T
+            delta = np.linalg.solve(AtA + lam * np.eye(len(U)), Atb[..., None])[..., 0]
             if not np.all(np.isfinite(delta)):
                 break
             X[U] += delta.T
-        known |= set(U)
     return X
+
+
+def _derivative(Y: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """dY/dt along axis 1, second order (central inside, one-sided at the ends), as ``np.gradient``."""
+    h = np.diff(t)
+    if Y.shape[1] < 3 or float(h.max() - h.min()) > 1e-9 * abs(float(h[0])):
+        return np.gradient(Y, t, axis=1, edge_order=2)
+    h0 = h[0]
+    D = np.empty_like(Y)
+    D[:, 1:-1] = (Y[:, 2:] - Y[:, :-2]) / (2 * h0)
+    D[:, 0] = (-3 * Y[:, 0] + 4 * Y[:, 1] - Y[:, 2]) / (2 * h0)
+    D[:, -1] = (3 * Y[:, -1] - 4 * Y[:, -2] + Y[:, -3]) / (2 * h0)
+    return D
 
 
 def _default_guess(cp, T, start, end, rng, amplitude, nodes_fine):
@@ -474,32 +480,137 @@ def _newton_step(J, r, V):
     return delta, rank, float(np.linalg.norm(J @ delta + r)) / rn
 
 
-def _newton(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, check_singular, polish=True):
-    core = cp.core
-    n = core.n
+class _Condensed:
+    """The Newton system of multiple shooting, condensed onto the free initial values.
+
+    The continuity equations are linear in the next node, δV_{j+1} = G_j δV_j + c_j,
+    so every δV_j = A_j z + b_j is affine in z, the free components of δV_0, and
+    the end conditions leave a square |E| × |E| system H z = −g.  This is the
+    exact Newton step of the full block system (when H is invertible) at a cost
+    linear in M.  ``ok`` is False when the products A_j grow so much that
+    condensing loses accuracy (strongly unstable flows); the caller then solves
+    the full system.  A factorisation can be reused for several residuals
+    (chord steps), see :func:`_newton_core`.
+    """
+
+    def __init__(self, Jseg, n, M, S, E):
+        self.n, self.M, self.S, self.E = n, M, S, E
+        free = np.setdiff1d(np.arange(n), S)
+        self.nF = len(free)
+        G = Jseg.reshape(n, M, n).transpose(1, 0, 2)
+        A = np.zeros((M, n, len(free)))
+        A[0][free, np.arange(len(free))] = 1.0
+        for j in range(M - 1):
+            A[j + 1] = G[j] @ A[j]
+        self.G, self.A = G, A
+        growth = float(np.max(np.abs(A[-1]))) if A.size else 0.0
+        self.ok = bool(np.isfinite(growth) and growth <= 1e8)
+        if not self.ok:
+            return
+        self.GE = G[M - 1][E]
+        H = self.GE @ A[M - 1]
+        # A truncated-SVD solve: along a family of extremals (the rotations of the Heisenberg circles)
+        # H is singular, and an LU step would run along the family by an arbitrary amount.
+        try:
+            U, sv, Wt = np.linalg.svd(H)
+        except np.linalg.LinAlgError:
+            self.ok = False
+            return
+        keep = sv > 1e-12 * sv[0] if sv.size and sv[0] > 0 else np.zeros(sv.shape, bool)
+        self.H, self.rank = H, int(np.count_nonzero(keep))
+        self._U, self._sv, self._Wt = U[:, keep], sv[keep], Wt[keep]
+
+    def step(self, r, V):
+        """(δ, rank of the full Jacobian, unexplained fraction ‖J δ + r‖ / ‖r‖) for the residual r."""
+        n, M, S, E = self.n, self.M, self.S, self.E
+        nS = len(S)
+        rc = r[nS : nS + n * (M - 1)].reshape(M - 1, n)
+        b = np.zeros((M, n))
+        b[0][S] = -r[:nS]
+        G = self.G
+        for j in range(M - 1):
+            b[j + 1] = G[j] @ b[j] + rc[j]
+        g = r[len(r) - len(E):] + self.GE @ b[M - 1]
+        z = -self._Wt.T @ ((self._U.T @ g) / self._sv)
+        D = np.einsum("jnf,f->jn", self.A, z) + b  # (M, n)
+        rn = float(np.linalg.norm(r))
+        unexplained = float(np.linalg.norm(self.H @ z + g)) / rn if rn > 0 else 0.0
+        return D.ravel(), n * M - (self.nF - self.rank), unexplained
+
+
+def _newton(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, check_singular, polish=True, memo=None):
+    kern = cp.core.kernels(M)
+    n = cp.n
     h = T / (M * K)
-    endjac = core.mapped(K, M, "endjac")
-    endf = core.mapped(K, M, "end")
 
     def evaluate(Vt):
-        xe, _ = endf(Vt, cp.p, h)
-        xe = np.asarray(xe)
+        xe, _, _ = kern.propagate(Vt, cp.p, h, K)
         return _residual(Vt, xe, S, s_val, E, e_val)
 
+    def linearise(Vt):
+        xe, _, Jseg = kern.propagate(Vt, cp.p, h, K, jac=True)
+        return xe, Jseg
+
     with np.errstate(over="ignore", invalid="ignore"):
-        return _newton_core(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n, h,
-                            endjac, evaluate)
+        return _newton_core(cp, M, V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n,
+                            linearise, evaluate, memo)
 
 
-def _newton_core(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n, h, endjac,
-                 evaluate):
+def _step(Jseg, r, V, n, M, S, E):
+    """Newton step (δ, rank, unexplained, full Jacobian or None, condensed factorisation or None).
+
+    Condensed if that is stable, else the full block system.
+    """
+    factor = _Condensed(Jseg, n, M, S, E)
+    if factor.ok:
+        return (*factor.step(r, V), None, factor)
+    J = _assemble_jacobian(Jseg, n, M, S, E)
+    return (*_newton_step(J, r, V), J, None)
+
+
+def _chord(V, factor, evaluate, tol, polish, r=None):
+    """Steps with a Jacobian factorised earlier (another step size), as long as each cuts the residual 4-fold.
+
+    After a mesh refinement the solution moves by the change of the
+    discretisation error only, so the old linearisation is accurate enough and
+    a fresh Jacobian (the expensive part) is not needed.  Returns (V, residual
+    max-norm or None if it has not converged, evaluations).  ``r`` is the residual at V if known.
+    """
+    nfev = 0
+    if r is None:
+        r = evaluate(V)
+        nfev = 1
+    polished = False
+    for _ in range(6):
+        if not np.all(np.isfinite(r)):
+            return V, None, nfev
+        rn = float(np.max(np.abs(r)))
+        if rn <= tol and (polished or not polish or rn <= 1e-3 * tol):
+            return V, rn, nfev
+        Vt = V + factor.step(r, V)[0].reshape(factor.n, factor.M, order="F")
+        rt = evaluate(Vt)
+        nfev += 1
+        ok = np.all(np.isfinite(rt)) and float(np.max(np.abs(rt))) <= 0.25 * rn
+        if rn <= tol:
+            return (Vt, float(np.max(np.abs(rt))), nfev) if ok else (V, rn, nfev)
+        if not ok:
+            return V, None, nfev
+        V, r = Vt, rt
+    return V, None, nfev
+
+
+def _newton_core(cp, M, V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n, linearise, evaluate,
+                 memo=None):
     nfev = 0
     r = None
     history: list = []
+    if memo is not None and memo.get("factor") is not None:
+        V, rn, nfev = _chord(V, memo["factor"], evaluate, tol, polish)
+        if rn is not None:
+            return V, 0, nfev, rn, "", False
     for it in range(max_iter + 1):
-        xe, Jseg, _ = endjac(V, cp.p, h)
+        xe, Jseg = linearise(V)
         nfev += 1
-        xe, Jseg = np.asarray(xe), np.asarray(Jseg)
         r = _residual(V, xe, S, s_val, E, e_val)
         if not np.all(np.isfinite(r)) or not np.all(np.isfinite(Jseg)):
             return V, it, nfev, np.inf, "the integration overflowed (non-finite states)", False
@@ -509,8 +620,9 @@ def _newton_core(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, check_singul
         if rn <= tol:
             if polish and rn > 1e-3 * tol and it < max_iter:
                 # One more Newton step: quadratic convergence takes the residual to round-off.
-                J = _assemble_jacobian(Jseg, n, M, S, E)
-                delta, _, _ = _newton_step(J, r, V)
+                delta, _, _, _, factor = _step(Jseg, r, V, n, M, S, E)
+                if memo is not None:
+                    memo["factor"] = factor
                 Vt = V + delta.reshape(n, M, order="F")
                 rt = evaluate(Vt)
                 nfev += 1
@@ -522,14 +634,15 @@ def _newton_core(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, check_singul
         history.append(rn)
         if len(history) > 6 and rn > 0.5 * history[-5]:
             return V, it, nfev, rn, f"Newton stalled at residual {rn:.3g} (a local minimum of the mismatch)", False
-        J = _assemble_jacobian(Jseg, n, M, S, E)
-        delta, rank, unexplained = _newton_step(J, r, V)
+        delta, rank, unexplained, J, factor = _step(Jseg, r, V, n, M, S, E)
+        if memo is not None:
+            memo["factor"] = factor
         r2 = float(r @ r)
         if it == 0 and check_singular:
             if unexplained > 1e-6:
                 return V, it, nfev, rn, (
                     f"the necessary conditions are singular at the start: the Newton equation is rank-deficient "
-                    f"(rank {rank} of {J.shape[1]}) and {unexplained:.2g} of the residual lies outside the range "
+                    f"(rank {rank} of {n * M}) and {unexplained:.2g} of the residual lies outside the range "
                     "of the Jacobian, so no step can meet the boundary conditions"), True
         accepted = False
         step = delta.reshape(n, M, order="F")
@@ -544,8 +657,17 @@ def _newton_core(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, check_singul
                     print(f"      alpha {alpha}")
                 break
             alpha *= 0.5
+        if accepted and factor is not None and alpha == 1.0 and float(np.max(np.abs(rt))) <= tol:
+            # Converged after a full step: polish with the linearisation just used instead of
+            # paying for a fresh Jacobian only to confirm what the residual already shows.
+            V, rn_c, nf = _chord(V, factor, evaluate, tol, polish, r=rt)
+            nfev += nf
+            if rn_c is not None:
+                return V, it + 1, nfev, rn_c, "", False
         if not accepted:
             # Levenberg–Marquardt fallback on the same linearisation.
+            if J is None:
+                J = _assemble_jacobian(Jseg, n, M, S, E)
             JtJ = J.T @ J
             g = J.T @ r
             d = np.maximum(np.diag(JtJ), 1e-12)
@@ -569,28 +691,31 @@ def _newton_core(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, check_singul
 
 
 def _defect(cp, T, M, K, V):
-    """Integration-error estimate: each segment with K and with 2K steps from the same nodes."""
-    core = cp.core
+    """Integration-error estimate: each segment with K and with 2K steps from the same nodes.
+
+    Returns (estimate, ∫ C dt with K steps).
+    """
+    kern = cp.core.kernels(M)
     h = T / (M * K)
-    xa, ca_ = core.mapped(K, M, "end")(V, cp.p, h)
-    xb, cb_ = core.mapped(2 * K, M, "end")(V, cp.p, h / 2)
-    xa, xb = np.asarray(xa), np.asarray(xb)
+    xa, ca_, _ = kern.propagate(V, cp.p, h, K)
+    xb, cb_, _ = kern.propagate(V, cp.p, h / 2, 2 * K)
     d = float(np.max(np.abs(xa - xb) / (1.0 + np.abs(xb))))
-    cost_a, cost_b = float(np.sum(np.asarray(ca_))), float(np.sum(np.asarray(cb_)))
+    cost_a, cost_b = float(np.sum(ca_)), float(np.sum(cb_))
     dc = abs(cost_a - cost_b) / (1.0 + abs(cost_b))
-    return max(d, dc)
+    return max(d, dc), cost_a
 
 
 def _shoot(cp, T, M, K, x0):
     """Integrate from x0 across the M segments; returns the nodes (n × M) and the end state."""
-    seg = cp.core.segment(K)["end"]
+    kern = cp.core.kernels(M)
     h = T / (M * K)
     V = np.empty((cp.n, M))
     x = np.asarray(x0, dtype=float)
     for j in range(M):
         V[:, j] = x
         with np.errstate(all="ignore"):
-            x = np.asarray(seg(x, cp.p, h)[0]).ravel()
+            # The kernels advance all M segments at once; here only one trajectory is wanted.
+            x = kern.propagate(np.repeat(x[:, None], M, axis=1), cp.p, h, K)[0][:, 0]
         if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > 1e8:
             return V, None
     return V, x
@@ -651,25 +776,31 @@ def _solve_one(cp, T, Vinit, S, s_val, E, e_val, tol, M, K, max_iter, max_nodes,
     # Global phase on a coarse integration mesh (cheap), then the accurate mesh.
     Kc, K = max(1, K // 2), K
     tol_c = max(tol, 1e-8)
-    V, it, nfev, rn, reason, singular = _newton(cp, T, M, Kc, V, S, s_val, E, e_val, tol_c, max_iter, check_singular)
+    memo: dict = {}
+    V, it, nfev, rn, reason, singular = _newton(cp, T, M, Kc, V, S, s_val, E, e_val, tol_c, max_iter,
+                                                check_singular, polish=False, memo=memo)
     total_iter, total_nfev = it, nfev
     strategy = "Newton from the guess"
     if singular and on_singular == "raise":
         return _StartResult(V=V, K=K, M=M, cost=np.nan, ok=False, reason=reason, iterations=total_iter,
                             nfev=total_nfev, residual=rn, defect=np.nan, singular=True, strategy=strategy)
     if reason and continuation:
+        memo.clear()
         first_reason = reason
         V, it, nfev, rn, reason = _continuation(cp, T, M, Kc, Vinit, S, s_val, E, e_val, tol_c, max_iter, rng,
                                                 amplitude, L)
         total_iter += it
         total_nfev += nfev
         strategy = f"endpoint continuation (Newton from the guess: {first_reason})"
+    # Then the accurate phase: from the global phase's mesh, refined until the integration-error
+    # estimate meets the tolerance (the global phase's factorisation serves as a chord Jacobian).
+    K = Kc
     if not reason:
-        V, it, nfev, rn, reason, _ = _newton(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, False)
+        V, it, nfev, rn, reason, _ = _newton(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, False, memo=memo)
         total_iter += it
         total_nfev += nfev
     while not reason:
-        defect = _defect(cp, T, M, K, V)
+        defect, cost = _defect(cp, T, M, K, V)
         if defect <= max(0.1 * tol, 1e-13):
             break
         if M * 2 * K + 1 > max_nodes:
@@ -677,14 +808,12 @@ def _solve_one(cp, T, Vinit, S, s_val, E, e_val, tol, M, K, max_iter, max_nodes,
                       f"exceed max_nodes={max_nodes}")
             break
         K *= 2
-        V, it, nfev, rn, reason, _ = _newton(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, False)
+        V, it, nfev, rn, reason, _ = _newton(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, False, memo=memo)
         total_iter += it
         total_nfev += nfev
     if reason:
         return _StartResult(V=V, K=K, M=M, cost=np.nan, ok=False, reason=reason, iterations=total_iter,
                             nfev=total_nfev, residual=rn, defect=np.nan, singular=singular, strategy=strategy)
-    _, ce = cp.core.mapped(K, M, "end")(V, cp.p, T / (M * K))
-    cost = float(np.sum(np.asarray(ce)))
     return _StartResult(V=V, K=K, M=M, cost=cost, ok=True, reason="", iterations=total_iter, nfev=total_nfev,
                         residual=rn, defect=defect, singular=singular, strategy=strategy)
 
@@ -693,8 +822,7 @@ def _solve_one(cp, T, Vinit, S, s_val, E, e_val, tol, M, K, max_iter, max_nodes,
 def _dense(cp, t, x):
     """Quintic Hermite interpolant from x, ẋ = f and ẍ = (∂f/∂x) f at the mesh points (error O(h⁶))."""
     k = len(t)
-    f, df = cp.core.fmap("FdF", k)(x, cp.p)
-    f, df = np.asarray(f), np.asarray(df)
+    f, df = cp.core.points.pointwise("fdf", x, cp.p)
     T = float(t[-1])
 
     def sol(tq):
@@ -725,7 +853,7 @@ def _costate_symbols(system):
     info = system.info or {}
     chosen = list(info.get("multipliers", ())) + list(info.get("costates", ()))
     for s in system.states:
-        name = str(s)
+        name = symbol_name(s)
         if s not in chosen and (name.startswith("mu") or name.startswith("p_") or name.startswith("lambda")):
             chosen.append(s)
     return [s for s in system.states if s in chosen]
@@ -747,8 +875,7 @@ def build_solution(problem, T, start, end, t, x, *, parameters=None, solver_succ
     x = np.asarray(x, dtype=float)
     if x.shape != (cp.n, len(t)):
         raise ShapeError(f"x must have shape ({cp.n}, {len(t)}); got {x.shape}")
-    u, _c = cp.core.fmap("out", len(t))(x, cp.p)
-    u = np.asarray(u)
+    u, _c = cp.core.points.pointwise("out", x, cp.p)
     controls = {name: u[i] for i, name in enumerate(cp.core.control_names)}
     idx = {s: i for i, s in enumerate(system.states)}
     costates = {s: x[idx[s]] for s in _costate_symbols(system)}
@@ -787,12 +914,17 @@ def _boundary(sol: Solution) -> float:
 def verify(solution: Solution, *, tol: float | None = None, mismatch_tol: float = VERIFY_TOL) -> dict:
     """Re-integrate a solution from its initial state and re-judge ``converged``.
 
-    ``solve_ivp`` (DOP853, rtol 1e-11, atol 1e-12) integrates the states and
-    the cost from ``solution.x[:, 0]`` over [0, T].  The result (stored in
-    ``solution.verification`` and returned) has ``terminal_mismatch`` (fixed
-    end state → difference from ``end``), ``max_terminal_mismatch``,
-    ``max_deviation`` (largest difference from the solution's states on its
-    mesh, relative to 1 + abs(x)), ``cost`` (∫ C dt of the re-integration),
+    ``solve_ivp`` (LSODA, rtol 1e-11, atol 1e-12: a multistep method, so the
+    check does not share the order-8 Runge–Kutta formula of the shooting
+    solver) integrates the states and the cost from ``solution.x[:, 0]`` over
+    [0, T].  The result (stored in ``solution.verification`` and returned) has
+    ``terminal_mismatch`` (fixed end state → difference from ``end``),
+    ``max_terminal_mismatch``, ``max_deviation`` (largest difference, relative
+    to 1 + abs(x), between the re-integration at each of its own steps and the
+    solution's dense interpolant ``solution.sol`` there, so the interpolant
+    the user gets is checked too, and between the mesh states
+    ``solution.x`` and the re-integration carried to the mesh by a quintic
+    Hermite interpolant through its steps), ``cost`` (∫ C dt of the re-integration),
     ``nfev`` and ``ok``.  ``solution.converged`` becomes True only if the
     solver succeeded, every boundary residual (recomputed from ``solution.x``)
     is ≤ ``tol`` and the terminal mismatch and the deviation are ≤ ``mismatch_tol``;
@@ -805,26 +937,41 @@ def verify(solution: Solution, *, tol: float | None = None, mismatch_tol: float 
         cp = compile(solution.system, solution.parameters)
         solution._compiled = cp  # type: ignore[attr-defined]
     tol = solution.tol if tol is None else tol
-    Faug = cp.core.Faug
-    p = cp.p
+    rhs = cp.core.points.ode_rhs(cp.p)
     n = cp.n
-
-    def rhs(_t, y):
-        return np.asarray(Faug(y[:n], p)).ravel()
 
     t = solution.t
     y0 = np.concatenate([solution.x[:, 0], [0.0]])
     t0 = time.perf_counter()
     with np.errstate(all="ignore"):
-        ivp = solve_ivp(rhs, (0.0, solution.T), y0, method="DOP853", rtol=_RTOL_VERIFY, atol=_ATOL_VERIFY,
-                        t_eval=t)
+        if solution.sol is not None:
+            ivp = solve_ivp(rhs, (0.0, solution.T), y0, method=_METHOD_VERIFY, rtol=_RTOL_VERIFY,
+                            atol=_ATOL_VERIFY)
+        else:
+            ivp = solve_ivp(rhs, (0.0, solution.T), y0, method=_METHOD_VERIFY, rtol=_RTOL_VERIFY,
+                            atol=_ATOL_VERIFY, t_eval=t)
     elapsed = time.perf_counter() - t0
     idx = {s: i for i, s in enumerate(solution.states)}
-    ok_ivp = ivp.success and ivp.y.shape[1] == len(t)
+    ok_ivp = bool(ivp.success) and ivp.t.size > 0 and abs(ivp.t[-1] - solution.T) <= 1e-12 * solution.T
     if ok_ivp:
         yT = ivp.y[:n, -1]
         mism = {s: float(yT[idx[s]] - v) for s, v in solution.end.items()}
-        dev = float(np.max(np.abs(ivp.y[:n] - solution.x) / (1.0 + np.abs(solution.x))))
+        with np.errstate(all="ignore"):
+            if solution.sol is not None:
+                # Both ways round: the re-integration at its own steps against the solution's
+                # interpolant, and the solution's mesh states against the re-integration, which a
+                # quintic Hermite interpolant through its steps (with f and (∂f/∂x) f) carries to
+                # the mesh at no further cost of the integrator.
+                ref = np.asarray(solution.sol(np.clip(ivp.t, 0.0, solution.T)))
+                dev_a = float(np.max(np.abs(ivp.y[:n] - ref) / (1.0 + np.abs(ref))))
+                keep = np.concatenate([[True], np.diff(ivp.t) > 0])
+                back = _dense(cp, ivp.t[keep], ivp.y[:n, keep])(np.clip(t, 0.0, solution.T))
+                dev_b = float(np.max(np.abs(solution.x - back) / (1.0 + np.abs(back))))
+                dev = max(dev_a, dev_b)
+            else:
+                dev = float(np.max(np.abs(ivp.y[:n] - solution.x) / (1.0 + np.abs(solution.x))))
+        if not np.isfinite(dev):
+            dev = float("inf")
         vcost = float(ivp.y[n, -1])
     else:
         mism = {s: float("inf") for s in solution.end}
@@ -833,7 +980,7 @@ def verify(solution: Solution, *, tol: float | None = None, mismatch_tol: float 
     if not np.isfinite(worst_mism):
         worst_mism = float("inf")
     ver = {
-        "method": "solve_ivp DOP853", "rtol": _RTOL_VERIFY, "atol": _ATOL_VERIFY, "tolerance": mismatch_tol,
+        "method": f"solve_ivp {_METHOD_VERIFY}", "rtol": _RTOL_VERIFY, "atol": _ATOL_VERIFY, "tolerance": mismatch_tol,
         "terminal_mismatch": mism, "max_terminal_mismatch": worst_mism, "max_deviation": dev, "cost": vcost,
         "nfev": int(ivp.nfev), "time": elapsed, "message": ivp.message,
     }
@@ -859,20 +1006,27 @@ def verify(solution: Solution, *, tol: float | None = None, mismatch_tol: float 
     return ver
 
 
-def _trajectory(cp, T, res: _StartResult):
+def _trajectory(cp, T, res: _StartResult, refine: int = 4):
+    """The mesh and states of a converged start, with ``refine`` output steps per solver step.
+
+    The quintic Hermite interpolant ``Solution.sol`` has error O(h⁶) in the
+    output step h; on the solver's own mesh that can reach 10⁻⁶ on the rigid
+    body, so the output mesh subdivides each step (by integrating from the
+    converged nodes with the smaller step, which is also more accurate).
+    """
     core = cp.core
-    M, K = res.M, res.K
+    M, K = res.M, res.K * refine
     h = T / (M * K)
-    X, C = core.mapped(K, M, "traj")(res.V, cp.p, h)
-    X = np.asarray(X)  # n × M(K+1)
-    pieces = [X[:, j * (K + 1) : j * (K + 1) + K] for j in range(M)]
-    x = np.concatenate(pieces + [X[:, -1:]], axis=1)
+    X, _ = core.kernels(M).trajectory(res.V, cp.p, h, K)  # (n, M, K + 1)
+    x = np.concatenate([X[:, :, :K].reshape(cp.n, M * K), X[:, -1, K:]], axis=1)
     t = h * np.arange(M * K + 1)
     t[-1] = T
     return t, x
 
 
 def _distance(a: _StartResult, b: _StartResult) -> float:
+    if a.V.shape != b.V.shape:  # different shooting meshes: tell them apart by cost only
+        return 0.0
     return float(np.max(np.abs(a.V - b.V) / (1.0 + np.abs(a.V) + np.abs(b.V))))
 
 
@@ -910,8 +1064,10 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
         If the result is not converged raise :class:`ConvergenceError` (default);
         otherwise return it with ``converged=False`` and ``reason``.
     **options
-        ``segments`` (shooting segments, default 32), ``steps`` (RK8 steps per
+        ``segments`` (shooting segments, default 16), ``steps`` (RK8 steps per
         segment, default 2; the global phase uses half), ``max_iter`` (Newton iterations per start, default 30),
+        ``seeding`` ("direct" or "random", see the module docstring), ``direct_intervals``
+        and ``direct_tol`` (the seeding collocation's grid and IPOPT tolerance, default 3 and 1e-2),
         ``on_singular`` ("perturb" or "raise"), ``amplitude`` (perturbation size of
         the default guesses relative to the largest coordinate change, default 0.3),
         ``verify_tol`` (terminal-mismatch tolerance, default :data:`VERIFY_TOL`).
@@ -949,7 +1105,7 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
         return _solve_scipy(cp, T, start, end, guess, tol=tol, max_nodes=max_nodes,
                             raise_on_failure=raise_on_failure, verbose=verbose, **options)
 
-    M = int(options.pop("segments", 32))
+    M = int(options.pop("segments", 16))
     K = int(options.pop("steps", 2))
     max_iter = int(options.pop("max_iter", 30))
     on_singular = options.pop("on_singular", "perturb")
@@ -958,7 +1114,8 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
     seeding = options.pop("seeding", "direct")
     if seeding not in ("direct", "random"):
         raise BHError("seeding must be 'direct' or 'random'")
-    direct_intervals = int(options.pop("direct_intervals", 12))
+    direct_intervals = int(options.pop("direct_intervals", 3))
+    direct_tol = float(options.pop("direct_tol", 1e-2))
     if options:
         raise TypeError(f"unknown options: {sorted(options)}")
     if on_singular not in ("perturb", "raise"):
@@ -987,7 +1144,12 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
     span = [abs(end.get(c, 0.0) - start.get(c, 0.0)) for c in (system.coordinates or system.fixed_start)
             if c in start or c in end]
     Lscale = max(max(span, default=0.0), 0.1)
-    fine = np.linspace(0.0, T, 8 * M + 1)
+    # Random and user guesses start far from an extremal: they get twice the segments (shorter
+    # segments keep the shooting map closer to linear) and a finer grid for the guess itself.
+    Mf = 2 * M if 2 * M * K + 1 <= max_nodes else M
+    nodes_f = np.linspace(0.0, T, Mf + 1)[:-1]
+    nodes_ext_f = np.append(nodes_f, T)
+    fine = np.linspace(0.0, T, 8 * Mf + 1)
 
     def report(i, cost, msg):
         if progress is True or verbose:
@@ -997,27 +1159,43 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
 
     user = None
     if guess is not None:
-        user = _guess_from_user(guess, system, T, nodes)
+        user = _guess_from_user(guess, system, T, nodes_f)
     seeds, seed_note, start_map = [], "random smooth guesses", []
     if user is None and seeding == "direct":
-        seeds, seed_note, start_map = _direct_seeds(cp, T, start, end, nstarts, seed, fine, nodes,
-                                                    direct_intervals)
+        seeds, seed_note, start_map = _direct_seeds(cp, T, start, end, nstarts, seed, nodes_ext, nodes,
+                                                    direct_intervals, direct_tol)
     results: list[_StartResult] = []
     singular_starts = 0
     attempts_log = []
-    # Direct seeds first (one per distinct local minimum of the collocation NLP); random starts
-    # only if there are none or none of them converges.
-    plan = [("seed", V) for V in seeds] + [("random", i) for i in range(nstarts)]
-    for i, (kind, item) in enumerate(plan):
-        if kind == "random" and any(r.ok for r in results):
+    # Direct seeds first (one per distinct local minimum of the collocation NLP); if Newton converges
+    # from none of them, seeds from a finer, tighter collocation; random starts only after that.
+    plan = [("seed", (j, V)) for j, V in enumerate(seeds)]
+    if user is None and seeding == "direct":
+        plan.append(("finer seeds", None))
+    plan += [("random", i) for i in range(nstarts)]
+    pos = 0
+    while pos < len(plan):
+        kind, item = plan[pos]
+        i = pos
+        pos += 1
+        if kind != "seed" and any(r.ok for r in results):
             break
+        if kind == "finer seeds":
+            more, note, _ = _direct_seeds(cp, T, start, end, nstarts, seed, nodes_ext, nodes,
+                                          4 * direct_intervals, min(direct_tol, 1e-8))
+            if more:
+                seed_note += f"; after those failed, {note}"
+            plan[pos:pos] = [("seed", (j, V)) for j, V in enumerate(more)]
+            continue
         if kind == "seed":
+            rank, item = item
             rng = np.random.default_rng([seed, 1000 + i])
             # A collocation seed is already close to an extremal: if Newton fails from it, the
             # seed is not worth the (expensive) endpoint continuation.
             # From the best seed Newton gets the full budget; the others, ranked by their collocation
             # cost, are extremals worth listing only if Newton converges from them quickly.
-            res = _solve_one(cp, T, item, S, s_val, E, e_val, tol, M, K, max_iter if i == 0 else min(max_iter, 8),
+            res = _solve_one(cp, T, item, S, s_val, E, e_val, tol, M, K,
+                             max_iter if rank == 0 else min(max_iter, 8),
                              max_nodes, True, rng, amplitude, Lscale, on_singular, continuation=False)
             res.strategy = "direct-collocation seed; " + (res.strategy or "")
             results.append(res)
@@ -1038,24 +1216,24 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
             amp = 0.0
         elif user is not None:
             amp = 0.1 * amplitude
-            V0 = user + amp * _smooth_noise(rng, n, nodes, T) * (1.0 + np.max(np.abs(user), axis=1, keepdims=True))
+            V0 = user + amp * _smooth_noise(rng, n, nodes_f, T) * (1.0 + np.max(np.abs(user), axis=1, keepdims=True))
         else:
             amp = amplitude * (0.2 if i == 0 else 1.0)
-            V0 = _resample(fine, _default_guess(cp, T, start, end, rng, amp, fine), nodes)
-        res = _solve_one(cp, T, V0, S, s_val, E, e_val, tol, M, K, max_iter, max_nodes, True, rng, amplitude,
+            V0 = _resample(fine, _default_guess(cp, T, start, end, rng, amp, fine), nodes_f)
+        res = _solve_one(cp, T, V0, S, s_val, E, e_val, tol, Mf, K, max_iter, max_nodes, True, rng, amplitude,
                          Lscale, on_singular)
         if res.singular:
             singular_starts += 1
             if on_singular == "raise":
                 raise SingularError(res.reason)
             # Perturb the guess's coordinates smoothly and recover the other states again.
-            coords = {idx[c]: np.interp(fine, nodes_ext, np.append(V0[idx[c]], end.get(c, V0[idx[c], -1])))
+            coords = {idx[c]: np.interp(fine, nodes_ext_f, np.append(V0[idx[c]], end.get(c, V0[idx[c], -1])))
                       for c in (system.coordinates or system.fixed_start) if c in idx}
             for retry in range(3):
                 rng2 = np.random.default_rng([seed, i, retry + 1])
                 pert = {k: row + amplitude * Lscale * _bump(rng2, fine / T) for k, row in coords.items()}
-                V1 = _resample(fine, _layered_guess(cp, fine, pert, np.zeros((n, len(fine)))), nodes)
-                res2 = _solve_one(cp, T, V1, S, s_val, E, e_val, tol, M, K, max_iter, max_nodes, True, rng2,
+                V1 = _resample(fine, _layered_guess(cp, fine, pert, np.zeros((n, len(fine)))), nodes_f)
+                res2 = _solve_one(cp, T, V1, S, s_val, E, e_val, tol, Mf, K, max_iter, max_nodes, True, rng2,
                                   amplitude, Lscale, on_singular)
                 if res2.ok:
                     res2.strategy = "perturbed guess after a singular start; " + (res2.strategy or "")
@@ -1112,7 +1290,7 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
     return sol
 
 
-def _direct_seeds(cp, T, start, end, nstarts, seed, fine, nodes, intervals):
+def _direct_seeds(cp, T, start, end, nstarts, seed, fine, nodes, intervals, tol):
     """Initial guesses from a coarse direct collocation of the same problem, one per distinct minimum.
 
     The collocation NLP (bhutils.direct, written independently of the necessary
@@ -1126,7 +1304,7 @@ def _direct_seeds(cp, T, start, end, nstarts, seed, fine, nodes, intervals):
         from . import direct
 
         dsol = direct.solve_direct(cp.system, T, start, end, parameters=cp.parameters, intervals=intervals,
-                                   starts=nstarts, seed=seed, raise_on_failure=False)
+                                   tol=tol, starts=nstarts, seed=seed, raise_on_failure=False, details=False)
     except Exception as exc:  # noqa: BLE001 - any failure just means: no seeds, use random starts
         return [], f"random smooth guesses (direct seeding unavailable: {type(exc).__name__}: {exc})", []
     extremals = [e for e in (dsol.extremals or []) if e.get("solution") is not None]
@@ -1146,7 +1324,8 @@ def _direct_seeds(cp, T, start, end, nstarts, seed, fine, nodes, intervals):
             continue
         Xd = np.asarray(c.sol(fine)) if c.sol is not None else _resample(c.t, c.x, fine)
         rows = {idx[sym]: Xd[k] for k, sym in enumerate(c.states) if sym in idx}
-        V = _resample(fine, _layered_guess(cp, fine, rows, np.zeros((cp.n, len(fine)))), nodes) if rows else None
+        V = _resample(fine, _layered_guess(cp, fine, rows, np.zeros((cp.n, len(fine))), iterations=1, reg=1e-4),
+                      nodes) if rows else None
         seeds.append(V if V is not None and np.all(np.isfinite(V)) else None)
     # Keep the start → seed map aligned with the seeds that survive.
     keep = [k for k, V in enumerate(seeds) if V is not None]

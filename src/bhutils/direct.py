@@ -59,7 +59,7 @@ from .basis import QuasiBasis
 from .casadi_bridge import to_casadi
 from .errors import BHError, ConvergenceError, CostError, ShapeError, SymbolError
 from .solution import Solution
-from .system import FirstOrderSystem
+from .system import FirstOrderSystem, symbol_name
 
 __all__ = [
     "DirectProblem",
@@ -407,8 +407,8 @@ def _endpoint_values(prob: DirectProblem, given, which: str) -> np.ndarray:
     given = dict(given)
     by_name = {}
     for key, val in given.items():
-        by_name[str(key)] = val
-    names = [str(s) for s in prob.states]
+        by_name[symbol_name(key)] = val
+    names = [symbol_name(s) for s in prob.states]
     missing = [nm for nm in names if nm not in by_name]
     if missing:
         raise SymbolError(f"the {which} point lacks values for {missing}; the states fixed at both ends are {names}")
@@ -423,11 +423,11 @@ def _endpoint_values(prob: DirectProblem, given, which: str) -> np.ndarray:
 
 def _parameter_values(prob: DirectProblem, given) -> dict:
     given = dict(given or {})
-    by_name = {str(k): v for k, v in given.items()}
-    missing = [str(s) for s in prob.parameters if str(s) not in by_name]
+    by_name = {symbol_name(k): v for k, v in given.items()}
+    missing = [symbol_name(s) for s in prob.parameters if symbol_name(s) not in by_name]
     if missing:
         raise SymbolError(f"no numbers given for the parameters {missing} (pass parameters={{symbol: value}})")
-    return {s: float(by_name[str(s)]) for s in prob.parameters}
+    return {s: float(by_name[symbol_name(s)]) for s in prob.parameters}
 
 
 class _Transcription:
@@ -523,10 +523,13 @@ class _Transcription:
         dXc = (np.asarray(xfun(np.minimum(self.t_c + eps, self.T)), dtype=float)[:nx]
                - np.asarray(xfun(np.maximum(self.t_c - eps, 0.0)), dtype=float)[:nx]) / (2 * eps)
         K = Xc.shape[1]
-        f0, Jw = self.f_aff.map(K)(Xc)
+        if getattr(self, "_f_aff_k", None) != K:
+            self._f_aff_map, self._f_aff_k = self.f_aff.map(K), K  # building a map costs more than calling it
+        f0, Jw = self._f_aff_map(Xc)
         f0 = np.array(f0)
         Jw = np.array(Jw).reshape(self.nx, K, self.nw).transpose(1, 0, 2)  # (K, nx, nw)
-        W = np.stack([np.linalg.lstsq(Jw[k], dXc[:, k] - f0[:, k], rcond=None)[0] for k in range(K)], axis=1)
+        # Minimum-norm least squares at every point at once (a batched pseudo-inverse).
+        W = (np.linalg.pinv(Jw) @ (dXc - f0).T[:, :, None])[:, :, 0].T
         Xb[:, 0], Xb[:, -1] = self.x0, self.xT
         return np.concatenate([Xb.ravel("F"), Xc.ravel("F"), W.ravel("F")])
 
@@ -551,7 +554,7 @@ class _Transcription:
         st = self.solver.stats()
         return res, st, elapsed
 
-    def package(self, res, st, elapsed, extra_info, start, end, system):
+    def package(self, res, st, elapsed, extra_info, start, end, system, details=True):
         nx, nw, N, d = self.nx, self.nw, self.N, self.d
         nXb, nXc, _ = self.sizes
         K = N * d
@@ -567,12 +570,15 @@ class _Transcription:
                            + [[self.T]])
         x = np.concatenate([np.concatenate([Xb[:, k : k + 1], Xc[:, k * d : (k + 1) * d]], axis=1)
                             for k in range(N)] + [Xb[:, N:]], axis=1)
-        mu, stationarity = self._mu_estimate(Xc, W, costates)
-        on_mesh = lambda A: mesh.eval_controls(t, mesh.lg_values(A))  # noqa: E731
-        Wm = on_mesh(W)
-        controls = {str(c): Wm[i] for i, c in enumerate(self.prob.controls)}
-        pm = on_mesh(costates)
-        cost_dict = {sp.Symbol(f"p_{s}"): pm[i] for i, s in enumerate(self.prob.states)}
+        if details:
+            mu, stationarity = self._mu_estimate(Xc, W, costates)
+            on_mesh = lambda A: mesh.eval_controls(t, mesh.lg_values(A))  # noqa: E731
+            Wm = on_mesh(W)
+            controls = {str(c): Wm[i] for i, c in enumerate(self.prob.controls)}
+            pm = on_mesh(costates)
+            cost_dict = {sp.Symbol(f"p_{s}"): pm[i] for i, s in enumerate(self.prob.states)}
+        else:
+            mu, stationarity, controls, cost_dict = None, None, {}, {}
         if mu is not None and mu.size:
             mum = on_mesh(mu)
             cost_dict.update({s: mum[i] for i, s in enumerate(self.prob.basis.mu)})
@@ -631,9 +637,9 @@ class _Transcription:
 
 def _state_function(guess, states, T):
     """A function t ↦ array (len(states), len(t)) from a guess (see :func:`solve_direct`)."""
-    names = [str(s) for s in states]
+    names = [symbol_name(s) for s in states]
     if getattr(guess, "states", None) is not None and callable(getattr(guess, "sol", None)):
-        gnames = [str(s) for s in guess.states]
+        gnames = [symbol_name(s) for s in guess.states]
         missing = [nm for nm in names if nm not in gnames]
         if missing:
             raise ShapeError(f"the guess Solution lacks the states {missing}")
@@ -706,6 +712,7 @@ def solve_direct(
     bounds: Mapping | None = None,
     ipopt_options: Mapping | None = None,
     raise_on_failure: bool = True,
+    details: bool = True,
 ) -> "Solution":
     """Solve the original optimal-control problem by LG direct collocation and IPOPT.
 
@@ -747,6 +754,10 @@ def solve_direct(
     raise_on_failure : bool
         Raise :class:`~bhutils.errors.ConvergenceError` (carrying the best attempt)
         when no start converges; otherwise return it with ``converged=False``.
+    details : bool
+        False skips the controls, costates and multiplier estimates (``controls``
+        and ``costates`` are then empty): the states and cost are all a guess for
+        the indirect solver needs.
 
     Returns
     -------
@@ -777,7 +788,7 @@ def solve_direct(
         raise ValueError(f"starts must be a positive int; got {starts!r}")
     prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, cost, lagrangian, kind)
     t_build = time.perf_counter()
-    key = (tuple(sorted((str(k), v) for k, v in values.items())), Tf, int(intervals), int(degree), float(tol),
+    key = (tuple(sorted((symbol_name(k), v) for k, v in values.items())), Tf, int(intervals), int(degree), float(tol),
            int(max_iter), repr(sorted((str(k), tuple(v)) for k, v in dict(bounds or {}).items())),
            repr(sorted(dict(ipopt_options or {}).items())))
     cache = _NLP_CACHE.setdefault(prob, {})
@@ -808,13 +819,13 @@ def solve_direct(
     extra = {"start_costs": costs, "best_start": best, "starts": starts, "build_time": build_time,
              "total_time": build_time + sum(a[2] for a in attempts)}
     res, st, el = attempts[best]
-    sol = tr.package(res, st, el, extra, start, end, system)
+    sol = tr.package(res, st, el, extra, start, end, system, details)
     order = sorted(ok, key=lambda i: costs[i])
     extremals = []
     for i in order:
         if any(abs(costs[i] - e["cost"]) <= 1e-7 * max(1.0, abs(e["cost"])) for e in extremals):
             continue
-        s_i = sol if i == best else tr.package(*attempts[i], dict(extra, best_start=i), start, end, system)
+        s_i = sol if i == best else tr.package(*attempts[i], dict(extra, best_start=i), start, end, system, details)
         extremals.append({"cost": costs[i], "start": i, "solution": s_i})
     sol.extremals = extremals
     if not sol.converged and raise_on_failure:

@@ -18,7 +18,21 @@ import sympy as sp
 
 from .errors import ShapeError, SymbolError
 
-__all__ = ["FirstOrderSystem", "NumericSystem", "MassMatrixNumericSystem"]
+__all__ = ["FirstOrderSystem", "NumericSystem", "MassMatrixNumericSystem", "symbol_name"]
+
+
+def symbol_name(x) -> str:
+    """The name ``str(x)`` that a symbol (or a string standing for one) is matched by.
+
+    For plain Symbols it reads ``.name`` instead of running SymPy's printer
+    (about 20 µs): the solvers match endpoint and parameter dicts by name on
+    every call.
+    """
+    if isinstance(x, str):
+        return x
+    if type(x) is sp.Symbol:
+        return x.name
+    return str(x)
 
 
 @dataclass(frozen=True)

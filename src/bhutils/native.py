@@ -1,0 +1,309 @@
+"""CasADi functions as machine code: C from CasADi's code generator, compiled once, called through ctypes.
+
+The solvers evaluate a few small functions (a right-hand side, one Runge–Kutta
+step with its transition matrix) thousands of times.  CasADi's virtual machine
+evaluates them correctly, but a call from Python costs about 80 µs of argument
+conversion, far more than the arithmetic.  :func:`native` turns a
+``casadi.Function`` into a :class:`NativeFunction`:
+
+1. CasADi's :class:`casadi.CodeGenerator` writes the function (with its
+   outputs made dense) as self-contained C;
+2. the C compiler (``$CC``, default ``cc``) builds a shared library into an
+   on-disk cache keyed by the SHA-256 of the source, the CasADi version and
+   the compiler command, so each function is compiled once per machine
+   (``$BHUTILS_CACHE``, default ``~/.cache/bhutils``);
+3. calls go through :mod:`ctypes` into preallocated buffers: a few µs each.
+
+Where no compiler works (or ``BHUTILS_NATIVE=0``), :func:`native` returns a
+:class:`VMFunction` with the same interface that calls CasADi's virtual
+machine; results agree to round-off, only the speed differs.
+:func:`status` says which backend is in use and why.
+
+Examples
+--------
+>>> import casadi as ca, numpy as np
+>>> x = ca.SX.sym("x", 2)
+>>> f = native(ca.Function("f_doc", [x], [ca.vertcat(x[0] * x[1], ca.sin(x[0]))]))
+>>> [round(float(v), 6) for v in f(np.array([0.5, 2.0]))[0].ravel()]
+[1.0, 0.479426]
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shlex
+import subprocess
+import tempfile
+import threading
+from collections.abc import Callable
+
+import numpy as np
+
+__all__ = ["native", "native_many", "NativeFunction", "VMFunction", "status", "cache_dir"]
+
+_LOCK = threading.RLock()
+_STATE: dict = {"backend": None, "reason": ""}
+_CFLAGS = ("-O2", "-shared", "-fPIC")
+
+
+def cache_dir() -> str:
+    """Directory of the compiled libraries: ``$BHUTILS_CACHE`` or ``~/.cache/bhutils`` (created on demand)."""
+    d = os.environ.get("BHUTILS_CACHE")
+    if not d:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        d = os.path.join(base, "bhutils")
+    try:
+        os.makedirs(d, exist_ok=True)
+        if os.access(d, os.W_OK):
+            return d
+    except OSError:
+        pass
+    # A read-only home (some CI sandboxes): fall back to a per-user temporary directory.
+    d = os.path.join(tempfile.gettempdir(), f"bhutils-{os.getuid() if hasattr(os, 'getuid') else 'user'}")
+    os.makedirs(d, exist_ok=True)
+    return d
+
+
+def _compiler() -> list[str]:
+    return shlex.split(os.environ.get("CC", "cc"))
+
+
+def status() -> dict:
+    """``{"backend": "native" | "casadi-vm" | None, "reason": str, "cache": path}``; None before first use."""
+    return dict(_STATE, cache=cache_dir())
+
+
+class VMFunction:
+    """A ``casadi.Function`` called through CasADi's virtual machine, returning dense NumPy arrays."""
+
+    backend = "casadi-vm"
+
+    def __init__(self, fn):
+        self.fn = fn
+        self.name = fn.name()
+        self.n_in, self.n_out = fn.n_in(), fn.n_out()
+
+    def __call__(self, *args) -> tuple[np.ndarray, ...]:
+        out = self.fn(*args)
+        if self.n_out == 1:
+            out = (out,)
+        return tuple(np.array(o, dtype=float).reshape(self.fn.size_out(i)) for i, o in enumerate(out))
+
+    def bind_first(self, *rest, ode: bool = False) -> Callable:
+        """``x ↦`` the first output, flattened, with the other inputs fixed to ``rest`` (``(t, x) ↦`` if ``ode``)."""
+        fn = self.fn
+
+        def call(x):
+            return np.asarray(fn(x, *rest)[0] if self.n_out > 1 else fn(x, *rest), dtype=float).ravel(order="F")
+
+        if not ode:
+            return call
+        return lambda _t, x: call(x)
+
+    def __repr__(self):
+        return f"VMFunction({self.name!r})"
+
+
+class NativeFunction:
+    """A compiled ``casadi.Function``: same inputs, dense NumPy outputs (shape ``fn.size_out(i)``).
+
+    Inputs are anything NumPy can turn into an array with the number of
+    elements of the corresponding (dense) input, read in column-major order as
+    CasADi does; scalars broadcast only where the input is 1 × 1.
+    """
+
+    backend = "native"
+
+    def __init__(self, fn, library: str):
+        self.fn = fn
+        self.name = fn.name()
+        self.library = library
+        self._lib = ctypes.CDLL(library)
+        self._c = getattr(self._lib, self.name)
+        self._c.restype = ctypes.c_int
+        self._c.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
+        self.n_in, self.n_out = fn.n_in(), fn.n_out()
+        self._in_shape = [fn.size_in(i) for i in range(self.n_in)]
+        self._out_shape = [fn.size_out(i) for i in range(self.n_out)]
+        self._ibuf = [np.zeros(int(np.prod(s))) for s in self._in_shape]
+        self._obuf = [np.zeros(int(np.prod(s))) for s in self._out_shape]
+        # Column-major views: CasADi stores matrices by columns, NumPy assigns through the view.
+        self._iview = [b.reshape(s, order="F") for b, s in zip(self._ibuf, self._in_shape)]
+        self._oview = [b.reshape(s, order="F") for b, s in zip(self._obuf, self._out_shape)]
+        self._arg = (ctypes.c_void_p * max(fn.sz_arg(), 1))()
+        self._res = (ctypes.c_void_p * max(fn.sz_res(), 1))()
+        for i, b in enumerate(self._ibuf):
+            self._arg[i] = b.ctypes.data
+        for i, b in enumerate(self._obuf):
+            self._res[i] = b.ctypes.data
+        self._iw = np.zeros(max(fn.sz_iw(), 1), dtype=np.int64)
+        self._w = np.zeros(max(fn.sz_w(), 1))
+        self._ptrs = (ctypes.addressof(self._arg), ctypes.addressof(self._res), self._iw.ctypes.data,
+                      self._w.ctypes.data, 0)
+
+    def _load(self, i: int, a) -> None:
+        view = self._iview[i]
+        if type(a) is np.ndarray:
+            if a.shape == view.shape:
+                view[...] = a
+                return
+            if a.ndim == 1 and a.shape[0] == self._ibuf[i].shape[0]:
+                self._ibuf[i][:] = a
+                return
+        a = np.asarray(a, dtype=float)
+        buf = self._ibuf[i]
+        if a.size == buf.size:
+            buf[:] = a.ravel(order="F")
+        elif a.size == 1:
+            buf[:] = a.ravel()[0]
+        else:
+            raise ValueError(f"{self.name}: input {i} has {a.size} elements where {buf.size} "
+                             f"(shape {view.shape}) are expected")
+
+    def __call__(self, *args) -> tuple[np.ndarray, ...]:
+        if len(args) != self.n_in:
+            raise TypeError(f"{self.name} takes {self.n_in} inputs; got {len(args)}")
+        with _LOCK:  # the buffers are shared; ctypes releases the GIL during the call
+            for i, a in enumerate(args):
+                ta = type(a)
+                if ta is np.ndarray and a.shape == self._iview[i].shape:
+                    self._iview[i][...] = a
+                elif ta is float and self._ibuf[i].shape[0] == 1:
+                    self._ibuf[i][0] = a
+                else:
+                    self._load(i, a)
+            flag = self._c(*self._ptrs)
+            out = tuple([v.copy() for v in self._oview])
+        if flag:
+            raise RuntimeError(f"the compiled function {self.name} returned error flag {flag}")
+        return out
+
+    def bind_first(self, *rest, ode: bool = False) -> Callable:
+        """``x ↦`` the first output, flattened, with the other inputs fixed to ``rest``.
+
+        The lean path for an ODE right-hand side called thousands of times:
+        the binding has buffers of its own, so the fixed inputs are copied
+        once and no lock is taken (one binding must not be called from two
+        threads at once).  ``ode=True`` gives the ``(t, x) ↦`` signature of
+        :func:`scipy.integrate.solve_ivp`.
+        """
+        fn = self.fn
+        if len(rest) != self.n_in - 1:
+            raise TypeError(f"{self.name} takes {self.n_in} inputs; bind_first got {len(rest)} besides x")
+        ibuf = [np.zeros(b.size) for b in self._ibuf]
+        obuf = [np.zeros(b.size) for b in self._obuf]
+        for b, r in zip(ibuf[1:], rest):
+            r = np.asarray(r, dtype=float).ravel(order="F")
+            if r.size != b.size:
+                raise ValueError(f"{self.name}: a bound input has {r.size} elements where {b.size} are expected")
+            b[:] = r
+        arg = (ctypes.c_void_p * max(fn.sz_arg(), 1))(*[b.ctypes.data for b in ibuf])
+        res = (ctypes.c_void_p * max(fn.sz_res(), 1))(*[b.ctypes.data for b in obuf])
+        iw = np.zeros(max(fn.sz_iw(), 1), dtype=np.int64)
+        w = np.zeros(max(fn.sz_w(), 1))
+        keep = (ibuf, obuf, arg, res, iw, w)  # the closure owns the memory the pointers refer to
+        ptrs = (ctypes.addressof(arg), ctypes.addressof(res), iw.ctypes.data, w.ctypes.data, 0)
+        x_buf, out, c, name = ibuf[0], obuf[0], self._c, self.name
+
+        def call(x, _keep=keep):
+            x_buf[:] = x
+            if c(*ptrs):
+                raise RuntimeError(f"the compiled function {name} returned an error flag")
+            return out.copy()
+
+        if not ode:
+            return call
+
+        def rhs(_t, x, _keep=keep):
+            x_buf[:] = x
+            if c(*ptrs):
+                raise RuntimeError(f"the compiled function {name} returned an error flag")
+            return out.copy()
+
+        return rhs
+
+    def __repr__(self):
+        return f"NativeFunction({self.name!r}, {self.library!r})"
+
+
+def _dense_version(fn):
+    """The same function with every output densified (generated code writes nonzeros only)."""
+    import casadi as ca
+
+    if all(fn.sparsity_out(i).is_dense() for i in range(fn.n_out())) and \
+            all(fn.sparsity_in(i).is_dense() for i in range(fn.n_in())):
+        return fn
+    ins = [ca.MX.sym(fn.name_in(i), fn.size_in(i)) for i in range(fn.n_in())]
+    outs = fn.call(ins)
+    return ca.Function(fn.name(), ins, [ca.densify(o) for o in outs],
+                       [fn.name_in(i) for i in range(fn.n_in())], [fn.name_out(i) for i in range(fn.n_out())])
+
+
+def _build(fns, name: str) -> str:
+    """Path of the shared library holding ``fns`` (compiled now unless the cache has it)."""
+    import casadi as ca
+
+    cg = ca.CodeGenerator(f"{name}.c", {"with_header": False, "with_mem": False})
+    for fn in fns:
+        cg.add(fn)
+    source = cg.dump()
+    cc = _compiler()
+    key = hashlib.sha256("\0".join([source, ca.__version__, " ".join(cc), " ".join(_CFLAGS)]).encode()).hexdigest()
+    d = cache_dir()
+    lib = os.path.join(d, f"{name}-{key[:20]}.so")
+    if os.path.exists(lib):
+        return lib
+    fd, src = tempfile.mkstemp(suffix=".c", dir=d)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(source)
+    tmp = src[:-2] + ".so"
+    try:
+        proc = subprocess.run([*cc, *_CFLAGS, "-o", tmp, src, "-lm"], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise OSError(f"{' '.join(cc)} failed: {proc.stderr.strip()[:500]}")
+        os.replace(tmp, lib)  # atomic: concurrent builders of the same source are harmless
+    finally:
+        for f in (src, tmp):
+            if os.path.exists(f):
+                os.remove(f)
+    return lib
+
+
+def native(fn):
+    """Compile ``fn`` (a ``casadi.Function``) to machine code, or fall back to the CasADi VM.
+
+    The fallback happens when ``BHUTILS_NATIVE=0`` or the compiler fails; the
+    reason is in :func:`status`.
+    """
+    return native_many([fn], fn.name())[0]
+
+
+def native_many(fns, name: str) -> list:
+    """Compile several ``casadi.Function`` objects into one library (one compiler run).
+
+    Returns one :class:`NativeFunction` per function, or :class:`VMFunction`
+    objects for all of them if native code is disabled or fails.  Function
+    names must be distinct C identifiers.
+    """
+    if os.environ.get("BHUTILS_NATIVE", "1").strip().lower() in ("0", "no", "false", "off"):
+        _STATE.update(backend="casadi-vm", reason="disabled by BHUTILS_NATIVE=0")
+        return [VMFunction(_vm_version(f)) for f in fns]
+    dense = [_dense_version(f) for f in fns]
+    try:
+        lib = _build(dense, name)
+        out = [NativeFunction(f, lib) for f in dense]
+    except (OSError, AttributeError, subprocess.SubprocessError) as exc:
+        _STATE.update(backend="casadi-vm", reason=f"no native code: {exc}")
+        return [VMFunction(_vm_version(f)) for f in fns]
+    _STATE.update(backend="native", reason=f"compiled with {' '.join(_compiler())} {' '.join(_CFLAGS)}")
+    return out
+
+
+def _vm_version(fn):
+    """For the virtual machine an SX expansion of an MX graph evaluates several times faster."""
+    try:
+        return fn.expand()
+    except RuntimeError:
+        return fn

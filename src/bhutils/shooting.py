@@ -1,0 +1,178 @@
+"""Shooting kernels: one order-8 Runge–Kutta step with its transition matrix, for all segments at once.
+
+Multiple shooting cuts [0, T] into M segments and integrates each with K
+fixed steps of the Dormand–Prince 8 method (the tableau of
+``scipy.integrate.DOP853``).  For Newton's method it also needs the
+transition matrix ∂x(end of segment)/∂x(start), which is propagated exactly
+through the stages alongside the state (the variational equation of the
+discrete scheme, so the Jacobian is that of the computed map, not an
+approximation of it):
+
+    k_i = f(x_i),  x_i = x + h Σ_j a_ij k_j,
+    K_i = ∂f/∂x(x_i) · (Φ + h Σ_j a_ij K_j),
+    x⁺ = x + h Σ_i b_i k_i,   Φ⁺ = Φ + h Σ_i b_i K_i,
+
+with the running cost ∫ C dt carried as one more state.  :class:`Kernels`
+builds these steps as CasADi functions of one system, mapped over the M
+segments, plus point-wise maps of f, ∂f/∂x, (∂f/∂x)f and the control/cost
+outputs, and compiles them together into one native library
+(:mod:`bhutils.native`).  A K-step segment map is K calls of one step, so
+one compiled library serves every step count the mesh refinement picks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from .native import native_many
+
+__all__ = ["PointKernels", "SegmentKernels", "rk8_tableau"]
+
+
+def rk8_tableau() -> tuple[np.ndarray, np.ndarray]:
+    """(A, b) of the 12-stage Dormand–Prince 8 method (SciPy's DOP853 coefficients)."""
+    from scipy.integrate._ivp import dop853_coefficients as d
+
+    s = d.N_STAGES
+    return np.asarray(d.A[:s, :s], dtype=float), np.asarray(d.B[:s], dtype=float)
+
+
+class SegmentKernels:
+    """One RK8 step of every one of ``M`` shooting segments of a system (a ``bvp._Core``).
+
+    ``step`` and ``stepjac`` advance all segments by one step, without and with
+    the transition matrix; ``backend`` is "native" or "casadi-vm".
+    """
+
+    def __init__(self, core, M: int):
+        import casadi as ca
+
+        n, npar = core.n, core.p.shape[0]
+        self.n, self.M = n, int(M)
+        A, B = rk8_tableau()
+        xs, ps = ca.SX.sym("x", n), ca.SX.sym("p", npar)
+        fa = core.Faug(xs, ps)
+        fj = ca.Function("fj", [xs, ps], [fa, ca.jacobian(fa[:n], xs)])
+
+        x, p, h = ca.MX.sym("x", n), ca.MX.sym("p", npar), ca.MX.sym("h")
+        Phi = ca.MX.sym("Phi", n, n)
+        ks, Ks = [], []
+        for i in range(len(B)):
+            xi, Pi = x, Phi
+            for j in range(i):
+                if A[i, j] != 0.0:
+                    xi = xi + (h * A[i, j]) * ks[j][:n]
+                    Pi = Pi + (h * A[i, j]) * Ks[j]
+            fi, Ji = fj(xi, p)
+            ks.append(fi)
+            Ks.append(ca.mtimes(Ji, Pi))
+        used = [i for i in range(len(B)) if B[i] != 0.0]
+        xn = x + h * sum(B[i] * ks[i][:n] for i in used)
+        cn = h * sum(B[i] * ks[i][n] for i in used)
+        Pn = Phi + h * sum(B[i] * Ks[i] for i in used)
+        stepjac = ca.Function("bh_stepjac", [x, Phi, p, h], [xn, cn, Pn])
+        # The state-only step, built separately so that it carries no matrix arithmetic.
+        ks = []
+        for i in range(len(B)):
+            xi = x
+            for j in range(i):
+                if A[i, j] != 0.0:
+                    xi = xi + (h * A[i, j]) * ks[j][:n]
+            ks.append(core.Faug(xi, p))
+        step = ca.Function("bh_step", [x, p, h], [x + h * sum(B[i] * ks[i][:n] for i in used),
+                                                  h * sum(B[i] * ks[i][n] for i in used)])
+        self.step, self.stepjac = native_many(
+            [step.map("bh_step_m", "serial", self.M, [1, 2], []),
+             stepjac.map("bh_stepjac_m", "serial", self.M, [2, 3], [])], f"bh_seg_n{n}_m{self.M}")
+        self.backend = self.step.backend
+        self._eye = np.tile(np.eye(n), (1, self.M))
+
+    # ------------------------------------------------------------------ segments
+    def propagate(self, V: np.ndarray, p: np.ndarray, h: float, K: int, jac: bool = False):
+        """K steps from the nodes V (n × M): (end states n × M, segment costs (M,), transition matrices).
+
+        The matrices are laid side by side, n × (n·M), as CasADi's ``map`` lays
+        out a Jacobian; None unless ``jac``.
+        """
+        X = V
+        c = np.zeros(self.M)
+        P = self._eye if jac else None
+        for _ in range(K):
+            if jac:
+                X, ck, P = self.stepjac(X, P, p, h)
+            else:
+                X, ck = self.step(X, p, h)
+            c += ck.ravel()
+        return X, c, P
+
+    def trajectory(self, V: np.ndarray, p: np.ndarray, h: float, K: int):
+        """States at every step: array (n, M, K + 1) and the segment costs."""
+        out = np.empty((self.n, self.M, K + 1))
+        out[:, :, 0] = V
+        X, c = V, np.zeros(self.M)
+        for k in range(K):
+            X, ck = self.step(X, p, h)
+            out[:, :, k + 1] = X
+            c += ck.ravel()
+        return out, c
+
+
+
+class PointKernels:
+    """Point-wise functions of a system (a ``bvp._Core``): [f; C] at one state, and chunked maps.
+
+    ``faug(x, p)`` is the right-hand side with the cost integrand appended;
+    :meth:`ode_rhs` binds it for the verification's ``solve_ivp``; :meth:`pointwise` evaluates f with ∂f/∂x,
+    (∂f/∂x) f, or the controls and cost at many states.
+    """
+
+    CHUNKS = (64, 8)
+
+    def __init__(self, core):
+        import casadi as ca
+
+        n, npar = core.n, core.p.shape[0]
+        xs, ps = ca.SX.sym("x", n), ca.SX.sym("p", npar)
+        ya = ca.SX.sym("y", n + 1)  # the states and the running cost, as the verification integrates them
+        fns = [ca.Function("bh_faug", [xs, ps], [core.Faug(xs, ps)]),
+               ca.Function("bh_faug_y", [ya, ps], [core.Faug(ya[:n], ps)])]
+        # Each map in a large and a small chunk, so a grid of any size wastes at most 7 evaluations.
+        for C in self.CHUNKS:
+            fns += [core.FJ.map(f"bh_fj_c{C}", "serial", C, [1], []),
+                    core.FdF.map(f"bh_fdf_c{C}", "serial", C, [1], []),
+                    core.out.map(f"bh_out_c{C}", "serial", C, [1], [])]
+        compiled = native_many(fns, f"bh_pt_n{n}")
+        self.faug, self._faug_y = compiled[0], compiled[1]
+        self._maps = {C: dict(zip(("fj", "fdf", "out"), compiled[2 + 3 * i : 5 + 3 * i]))
+                      for i, C in enumerate(self.CHUNKS)}
+        self.backend = self.faug.backend
+
+    def ode_rhs(self, p: np.ndarray) -> Callable:
+        """``(t, y) ↦ ẏ`` for y = (x, ∫ C dt), parameters bound: the right-hand side for ``solve_ivp``."""
+        return self._faug_y.bind_first(p, ode=True)
+
+    def pointwise(self, which: str, X: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``which`` ∈ {"fj", "fdf", "out"} at the columns of X (n × k): outputs side by side, as ``map(k)``.
+
+        fj: (f n × k, ∂f/∂x n × (n·k)); fdf: (f, (∂f/∂x) f); out: (controls, C).
+        """
+        big, small = self.CHUNKS
+        k = X.shape[1]
+        nbig = k // big
+        nsmall = -(-(k - nbig * big) // small)
+        total = nbig * big + nsmall * small
+        Xp = np.concatenate([X, np.repeat(X[:, -1:], total - k, axis=1)], axis=1) if total > k else X
+        chunks, i = [], 0
+        for C, count in ((big, nbig), (small, nsmall)):
+            fn = self._maps[C][which]
+            for _ in range(count):
+                chunks.append(fn(Xp[:, i : i + C], p))
+                i += C
+        outs = []
+        for j in range(len(chunks[0])):
+            full = np.concatenate([ch[j] for ch in chunks], axis=1)
+            per = full.shape[1] // total
+            outs.append(full[:, : per * k])
+        return tuple(outs)

@@ -1,0 +1,107 @@
+"""bhutils.native: compiled CasADi functions agree with CasADi's virtual machine, and fall back cleanly."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+ca = pytest.importorskip("casadi")
+
+from bhutils import native  # noqa: E402
+
+
+def _functions():
+    x = ca.SX.sym("x", 3)
+    p = ca.SX.sym("p", 2)
+    f = ca.vertcat(ca.sin(x[0]) * p[0], x[1] * x[2] + p[1], ca.exp(-x[0] ** 2))
+    F = ca.Function("t_native_f", [x, p], [f, ca.jacobian(f, x)])  # sparse Jacobian output
+    X = ca.MX.sym("X", 3, 4)
+    G = ca.Function("t_native_g", [X], [X.T, ca.sum2(X)])
+    return F, G
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("BHUTILS_CACHE", str(tmp_path))
+    monkeypatch.delenv("BHUTILS_NATIVE", raising=False)
+    return tmp_path
+
+
+def test_native_matches_the_virtual_machine(cache):
+    F, G = _functions()
+    nF, nG = native.native_many([F, G], "t_native_lib")
+    assert nF.backend == "native" and nG.backend == "native"
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        x, p = rng.standard_normal(3), rng.standard_normal(2)
+        f, J = nF(x, p)
+        assert f.shape == (3, 1) and J.shape == (3, 3)
+        assert np.allclose(f.ravel(), np.array(F(x, p)[0]).ravel(), rtol=0, atol=1e-15)
+        assert np.allclose(J, np.array(ca.densify(F(x, p)[1])), rtol=0, atol=1e-15)
+        X = rng.standard_normal((3, 4))
+        XT, s = nG(X)
+        assert np.array_equal(XT, X.T) and np.allclose(s.ravel(), X.sum(axis=1))
+    # Outputs are copies: a later call does not change an earlier result.
+    f1, _ = nF(np.ones(3), np.ones(2))
+    nF(np.zeros(3), np.zeros(2))
+    assert np.allclose(f1.ravel(), np.array(F(np.ones(3), np.ones(2))[0]).ravel())
+
+
+def test_library_is_cached_on_disk(cache):
+    F, _ = _functions()
+    a = native.native(F)
+    libs = list(cache.glob("*.so"))
+    assert len(libs) == 1 and a.library == str(libs[0])
+    b = native.native(F)
+    assert b.library == a.library and len(list(cache.glob("*.so"))) == 1
+
+
+def test_bind_first_and_ode_signature(cache):
+    F, _ = _functions()
+    nF = native.native(F)
+    p = np.array([2.0, -1.0])
+    call = nF.bind_first(p)
+    rhs = nF.bind_first(p, ode=True)
+    x = np.array([0.3, 0.2, -0.5])
+    ref = np.array(F(x, p)[0]).ravel()
+    assert np.allclose(call(x), ref) and np.allclose(rhs(0.0, x), ref)
+    # A binding keeps its own parameter copy: calls with other parameters do not disturb it.
+    nF(x, np.zeros(2))
+    assert np.allclose(call(x), ref)
+    with pytest.raises(ValueError, match="elements"):
+        nF.bind_first(np.zeros(5))
+    with pytest.raises(TypeError, match="inputs"):
+        nF.bind_first()
+
+
+def test_bad_input_is_named(cache):
+    F, _ = _functions()
+    nF = native.native(F)
+    with pytest.raises(ValueError, match="input 0 has 2 elements where 3"):
+        nF(np.zeros(2), np.zeros(2))
+    with pytest.raises(TypeError, match="takes 2 inputs"):
+        nF(np.zeros(3))
+
+
+def test_disabled_native_code_falls_back_to_the_vm(cache, monkeypatch):
+    monkeypatch.setenv("BHUTILS_NATIVE", "0")
+    F, _ = _functions()
+    vF = native.native(F)
+    assert vF.backend == "casadi-vm"
+    assert native.status()["backend"] == "casadi-vm" and "BHUTILS_NATIVE" in native.status()["reason"]
+    x, p = np.array([0.1, 0.2, 0.3]), np.array([1.0, 2.0])
+    f, J = vF(x, p)
+    assert np.allclose(f.ravel(), np.array(F(x, p)[0]).ravel()) and J.shape == (3, 3)
+    assert np.allclose(vF.bind_first(p, ode=True)(0.0, x), f.ravel())
+    assert not list(cache.glob("*.so"))
+
+
+def test_a_broken_compiler_falls_back_with_the_reason(cache, monkeypatch):
+    monkeypatch.setenv("CC", os.path.join(str(cache), "no-such-compiler"))
+    F, _ = _functions()
+    vF = native.native(F)
+    assert vF.backend == "casadi-vm"
+    assert "no native code" in native.status()["reason"]
+    assert np.allclose(vF(np.zeros(3), np.ones(2))[0].ravel(), np.array(F(np.zeros(3), np.ones(2))[0]).ravel())

@@ -1,0 +1,148 @@
+"""Shooting kernels and the condensed Newton step of bhutils.bvp, against independent computations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+pytest.importorskip("casadi")
+
+from bhutils import bvp, examples  # noqa: E402
+from bhutils.optimal import dynamic_optimal_control, kinematic_optimal_control  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def disc():
+    """The falling disc's Theorem 1 system (10 states, one parameter), compiled."""
+    E = examples.falling_disc()
+    S = kinematic_optimal_control(E.basis, E.cost)
+    return bvp.compile(S, dict(E.values))
+
+
+@pytest.fixture(scope="module")
+def body():
+    E = examples.rigid_body(inertia=(1, 2, 3))
+    return bvp.compile(dynamic_optimal_control(E.basis, E.lagrangian, E.cost))
+
+
+def _nodes(cp, M, seed=0):
+    rng = np.random.default_rng(seed)
+    return 0.3 * rng.standard_normal((cp.n, M)) + np.linspace(0.5, 1.0, cp.n)[:, None]
+
+
+@pytest.mark.parametrize("which", ["disc", "body"])
+def test_segments_integrate_like_solve_ivp(which, request):
+    cp = request.getfixturevalue(which)
+    M, K, T = 4, 6, 0.4
+    V = _nodes(cp, M)
+    h = T / (M * K)
+    X, c, _ = cp.core.kernels(M).propagate(V, cp.p, h, K)
+    f = cp.core.points.ode_rhs(cp.p)
+    for j in range(M):
+        ref = solve_ivp(f, (0.0, K * h), np.append(V[:, j], 0.0), method="DOP853", rtol=1e-13, atol=1e-13)
+        assert np.max(np.abs(X[:, j] - ref.y[:-1, -1]) / (1 + np.abs(ref.y[:-1, -1]))) < 1e-9
+        assert abs(c[j] - ref.y[-1, -1]) < 1e-9 * (1 + abs(ref.y[-1, -1]))
+
+
+@pytest.mark.parametrize("which", ["disc", "body"])
+def test_transition_matrix_is_the_derivative_of_the_discrete_map(which, request):
+    cp = request.getfixturevalue(which)
+    M, K, h = 3, 2, 0.05
+    kern = cp.core.kernels(M)
+    V = _nodes(cp, M, seed=2)
+    X, _, P = kern.propagate(V, cp.p, h, K, jac=True)
+    X0, _, _ = kern.propagate(V, cp.p, h, K)
+    assert np.array_equal(X, X0)  # the state part does not depend on whether the matrix is propagated
+    n, eps = cp.n, 1e-6
+    for j in range(M):
+        G = P[:, j * n : (j + 1) * n]
+        fd = np.empty((n, n))
+        for i in range(n):
+            dV = np.zeros_like(V)
+            dV[i, j] = eps
+            fd[:, i] = (kern.propagate(V + dV, cp.p, h, K)[0][:, j] - kern.propagate(V - dV, cp.p, h, K)[0][:, j]) / (2 * eps)
+        assert np.max(np.abs(G - fd)) < 1e-7 * (1 + np.max(np.abs(G)))
+
+
+@pytest.mark.parametrize("k", [1, 7, 8, 9, 63, 64, 65, 130])
+def test_pointwise_maps_any_number_of_points(disc, k):
+    rng = np.random.default_rng(k)
+    X = 0.5 + 0.2 * rng.standard_normal((disc.n, k))
+    f, J = disc.core.points.pointwise("fj", X, disc.p)
+    assert f.shape == (disc.n, k) and J.shape == (disc.n, disc.n * k)
+    for i in sorted({0, k // 2, k - 1}):
+        fi, Ji = disc.core.FJ(X[:, i], disc.p)
+        assert np.allclose(f[:, i], np.array(fi).ravel(), rtol=1e-14, atol=1e-14)
+        assert np.allclose(J[:, i * disc.n : (i + 1) * disc.n], np.array(Ji), rtol=1e-14, atol=1e-14)
+
+
+def _random_problem(n, M, nS, seed):
+    rng = np.random.default_rng(seed)
+    Jseg = rng.standard_normal((n, n * M)) / np.sqrt(n) + np.tile(np.eye(n), (1, M))
+    S = np.sort(rng.choice(n, nS, replace=False))
+    E = np.sort(rng.choice(n, n - nS, replace=False))
+    r = rng.standard_normal(nS + n * (M - 1) + len(E))
+    V = rng.standard_normal((n, M))
+    return Jseg, r, V, S, E
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_condensed_step_equals_the_full_newton_step(seed):
+    n, M, nS = 6, 9, 3
+    Jseg, r, V, S, E = _random_problem(n, M, nS, seed)
+    factor = bvp._Condensed(Jseg, n, M, S, E)
+    assert factor.ok
+    delta, rank, unexplained = factor.step(r, V)
+    J = bvp._assemble_jacobian(Jseg, n, M, S, E)
+    full = np.linalg.solve(J, -r)
+    assert rank == n * M
+    assert np.max(np.abs(delta - full)) < 1e-9 * (1 + np.max(np.abs(full)))
+    assert unexplained < 1e-12 and np.linalg.norm(J @ delta + r) < 1e-9 * np.linalg.norm(r)
+
+
+def test_condensed_step_on_a_singular_family_stays_bounded():
+    # The Heisenberg extremals are a one-parameter family: at a converged solution the
+    # Jacobian has a null direction, and the truncated SVD must not step along it.
+    E = examples.heisenberg(a=1.0, T=1.0)
+    S_ = kinematic_optimal_control(E.basis, E.cost)
+    sol = bvp.solve(S_, E.T, E.start, E.end)
+    cp = sol._compiled
+    M = sol.info["segments"]
+    K = sol.info["steps_per_segment"]
+    V = sol.x[:, :: 4 * K][:, :M]
+    idx = {s: i for i, s in enumerate(S_.states)}
+    Si = np.array([idx[s] for s in S_.fixed_start])
+    Ei = np.array([idx[s] for s in S_.fixed_end])
+    kern, h = cp.core.kernels(M), E.T / (M * K)
+    e_val = np.array([E.end[s] for s in S_.fixed_end])
+    s_val = np.zeros(len(Si))
+
+    def linearise(W):
+        xe, _, Jseg = kern.propagate(W, cp.p, h, K, jac=True)
+        return bvp._residual(W, xe, Si, s_val, Ei, e_val), bvp._Condensed(Jseg, cp.n, M, Si, Ei)
+
+    # At the extremal itself H is singular (the family's tangent) and the step stays at round-off.
+    r, factor = linearise(V)
+    assert factor.rank < factor.nF
+    delta, rank, _ = factor.step(r, V)
+    assert rank < cp.n * M and np.max(np.abs(delta)) < 1e-8
+    # Near it, the step is bounded and Newton's: the residual falls quadratically.
+    W = V + 1e-4 * np.random.default_rng(0).standard_normal(V.shape)
+    r, factor = linearise(W)
+    delta, _, _ = factor.step(r, W)
+    assert np.max(np.abs(delta)) < 1e-2
+    W2 = W + delta.reshape(cp.n, M, order="F")
+    r2 = bvp._residual(W2, kern.propagate(W2, cp.p, h, K)[0], Si, s_val, Ei, e_val)
+    assert np.max(np.abs(r2)) < 1e-3 * np.max(np.abs(r))
+
+
+def test_unstable_products_fall_back_to_the_full_system():
+    n, M = 4, 40
+    Jseg = np.tile(4.0 * np.eye(n), (1, M))  # growth 4^39 over the horizon
+    S, E = np.array([0, 1]), np.array([2, 3])
+    factor = bvp._Condensed(Jseg, n, M, S, E)
+    assert not factor.ok
+    r = np.ones(len(S) + n * (M - 1) + len(E))
+    delta, rank, unexplained, J, f = bvp._step(Jseg, r, np.zeros((n, M)), n, M, S, E)
+    assert f is None and J is not None and delta.shape == (n * M,)
