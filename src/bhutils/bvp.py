@@ -17,8 +17,8 @@ Indirect method (default, ``method="indirect"``)
     (:mod:`bhutils.shooting`, :mod:`bhutils.native`).  The unknowns are the
     states at the segment nodes; the equations are the boundary conditions
     and the continuity of the segments.  Newton's method solves them: each
-    linear system is condensed onto the free initial values (an |end| × |end|
-    system, solved by truncated SVD: the Heisenberg extremals come in a
+    linear system is condensed onto the free initial values (a square system
+    of the size of the end conditions, solved by truncated SVD: the Heisenberg extremals come in a
     one-parameter family, so the Jacobian is singular at the solution), with
     a backtracking line search, a Levenberg–Marquardt fallback and the full
     block system when condensing is unstable.  A first phase uses half the
@@ -294,13 +294,14 @@ def _check_boundary(system: FirstOrderSystem, values: Mapping, fixed: Sequence, 
     if not isinstance(values, Mapping):
         raise BHError(f"{which} must be a dict {{state symbol: number}}; got {type(values).__name__}")
     byname = {symbol_name(s): s for s in system.states}
+    states, fixed_set = set(system.states), set(fixed)
     out, unknown, extra = {}, [], []
     for k, v in values.items():
-        sym = k if k in system.states else byname.get(symbol_name(k))
+        sym = k if k in states else byname.get(symbol_name(k))
         if sym is None:
             unknown.append(str(k))
             continue
-        if sym not in fixed:
+        if sym not in fixed_set:
             extra.append(str(sym))
             continue
         try:
@@ -495,7 +496,9 @@ class _Condensed:
 
     def __init__(self, Jseg, n, M, S, E):
         self.n, self.M, self.S, self.E = n, M, S, E
-        free = np.setdiff1d(np.arange(n), S)
+        mask = np.ones(n, dtype=bool)
+        mask[S] = False
+        free = np.flatnonzero(mask)
         self.nF = len(free)
         G = Jseg.reshape(n, M, n).transpose(1, 0, 2)
         A = np.zeros((M, n, len(free)))
@@ -851,11 +854,11 @@ def _dense(cp, t, x):
 
 def _costate_symbols(system):
     info = system.info or {}
-    chosen = list(info.get("multipliers", ())) + list(info.get("costates", ()))
+    chosen = set(info.get("multipliers", ())) | set(info.get("costates", ()))
     for s in system.states:
         name = symbol_name(s)
-        if s not in chosen and (name.startswith("mu") or name.startswith("p_") or name.startswith("lambda")):
-            chosen.append(s)
+        if name.startswith("mu") or name.startswith("p_") or name.startswith("lambda"):
+            chosen.add(s)
     return [s for s in system.states if s in chosen]
 
 
