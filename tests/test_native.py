@@ -105,3 +105,21 @@ def test_a_broken_compiler_falls_back_with_the_reason(cache, monkeypatch):
     assert vF.backend == "casadi-vm"
     assert "no native code" in native.status()["reason"]
     assert np.allclose(vF(np.zeros(3), np.ones(2))[0].ravel(), np.array(F(np.zeros(3), np.ones(2))[0]).ravel())
+
+
+def test_solve_without_native_code_gives_the_same_extremal(cache, monkeypatch):
+    import math
+
+    from bhutils import examples, solve
+    from bhutils.optimal import kinematic_optimal_control
+
+    ex = examples.heisenberg(a=1.0, T=1.0)
+    fast = solve(kinematic_optimal_control(ex.basis, ex.cost), ex.T, ex.start, ex.end)
+    monkeypatch.setenv("BHUTILS_NATIVE", "0")
+    system = kinematic_optimal_control(ex.basis, ex.cost)  # a new system: its kernels are built afresh
+    slow = solve(system, ex.T, ex.start, ex.end)
+    assert slow._compiled.core.points.backend == "casadi-vm"
+    assert slow._compiled.core.kernels(slow.info["segments"]).backend == "casadi-vm"
+    assert fast._compiled.core.points.backend == "native"
+    assert slow.converged and abs(slow.cost - math.pi) <= 1e-9 * math.pi
+    assert abs(slow.cost - fast.cost) <= 1e-12 * math.pi

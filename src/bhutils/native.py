@@ -215,14 +215,7 @@ class NativeFunction:
 
         if not ode:
             return call
-
-        def rhs(_t, x, _keep=keep):
-            x_buf[:] = x
-            if c(*ptrs):
-                raise RuntimeError(f"the compiled function {name} returned an error flag")
-            return out.copy()
-
-        return rhs
+        return lambda _t, x: call(x)
 
     def __repr__(self):
         return f"NativeFunction({self.name!r}, {self.library!r})"

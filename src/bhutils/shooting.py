@@ -39,6 +39,31 @@ def rk8_tableau() -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(d.A[:s, :s], dtype=float), np.asarray(d.B[:s], dtype=float)
 
 
+def _stages(A, fn, x, p, h, n, Phi=None):
+    """The stage values k_i = fn(x_i) of one explicit RK step (CasADi MX), and K_i = ∂f/∂x(x_i)·Φ_i if Phi is given.
+
+    ``fn`` returns [f; C] (and ∂f/∂x when Phi is given); the running-cost entry
+    C never feeds back into the stages.
+    """
+    import casadi as ca
+
+    ks, Ks = [], []
+    for i in range(A.shape[0]):
+        xi, Pi = x, Phi
+        for j in range(i):
+            if A[i, j] != 0.0:
+                xi = xi + (h * A[i, j]) * ks[j][:n]
+                if Phi is not None:
+                    Pi = Pi + (h * A[i, j]) * Ks[j]
+        if Phi is None:
+            ks.append(fn(xi, p))
+        else:
+            fi, Ji = fn(xi, p)
+            ks.append(fi)
+            Ks.append(ca.mtimes(Ji, Pi))
+    return ks, Ks
+
+
 class SegmentKernels:
     """One RK8 step of every one of ``M`` shooting segments of a system (a ``bvp._Core``).
 
@@ -58,29 +83,14 @@ class SegmentKernels:
 
         x, p, h = ca.MX.sym("x", n), ca.MX.sym("p", npar), ca.MX.sym("h")
         Phi = ca.MX.sym("Phi", n, n)
-        ks, Ks = [], []
-        for i in range(len(B)):
-            xi, Pi = x, Phi
-            for j in range(i):
-                if A[i, j] != 0.0:
-                    xi = xi + (h * A[i, j]) * ks[j][:n]
-                    Pi = Pi + (h * A[i, j]) * Ks[j]
-            fi, Ji = fj(xi, p)
-            ks.append(fi)
-            Ks.append(ca.mtimes(Ji, Pi))
         used = [i for i in range(len(B)) if B[i] != 0.0]
+        ks, Ks = _stages(A, fj, x, p, h, n, Phi)
         xn = x + h * sum(B[i] * ks[i][:n] for i in used)
         cn = h * sum(B[i] * ks[i][n] for i in used)
         Pn = Phi + h * sum(B[i] * Ks[i] for i in used)
         stepjac = ca.Function("bh_stepjac", [x, Phi, p, h], [xn, cn, Pn])
         # The state-only step, built separately so that it carries no matrix arithmetic.
-        ks = []
-        for i in range(len(B)):
-            xi = x
-            for j in range(i):
-                if A[i, j] != 0.0:
-                    xi = xi + (h * A[i, j]) * ks[j][:n]
-            ks.append(core.Faug(xi, p))
+        ks, _ = _stages(A, core.Faug, x, p, h, n)
         step = ca.Function("bh_step", [x, p, h], [x + h * sum(B[i] * ks[i][:n] for i in used),
                                                   h * sum(B[i] * ks[i][n] for i in used)])
         self.step, self.stepjac = native_many(
