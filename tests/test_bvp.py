@@ -331,3 +331,38 @@ def test_finer_collocation_seeds_when_the_coarse_ones_fail(heis, monkeypatch):
     assert sol.converged and abs(sol.cost - math.pi) <= 1e-9 * math.pi
     assert "after those failed" in sol.info["seeding"]
     assert [a["ok"] for a in sol.info["attempts"]] == [False, True]
+
+
+@pytest.mark.parametrize("name", ["heisenberg", "vertical_disc", "falling_disc"])
+def test_minimal_and_classical_forms_give_the_same_cost(name):
+    """Theorem 1 (2n), Pontryagin (2n) and Lagrange multipliers (2n + m, mass-matrix form) through `solve`.
+
+    The multiplier form needs its constraints a(q)q̇ = 0 at t = 0 (its equations
+    carry only their derivatives); `solve` takes them from the system's
+    ``start_conditions``.
+    """
+    from bhutils.classical import kinematic_lagrange_multipliers, kinematic_pmp
+
+    ex = getattr(E, name)()
+    par = dict(ex.values) or None
+    costs = {}
+    for form in (kinematic_optimal_control, kinematic_pmp, kinematic_lagrange_multipliers):
+        system = form(ex.basis, ex.cost)
+        sol = solve(system, ex.T, ex.start, ex.end, parameters=par)
+        assert sol.converged
+        costs[form.__name__] = sol.cost
+    S = kinematic_lagrange_multipliers(ex.basis, ex.cost)
+    assert len(S.start_conditions) == ex.basis.m
+    assert max(abs(v) for v in sol.verification["start_conditions"].values()) <= 1e-9
+    ref = costs["kinematic_optimal_control"]
+    for form, c in costs.items():
+        assert abs(c - ref) <= 1e-9 * abs(ref), (form, c, ref)
+
+
+def test_start_conditions_are_validated():
+    x, y = sp.symbols("x y")
+    with pytest.raises(SymbolError, match="start_conditions"):
+        FirstOrderSystem(states=(x, y), rhs=[y, -x], start_conditions=[x + sp.Symbol("w")])
+    S = FirstOrderSystem(states=(x, y), rhs=[y, -x], fixed_start=(x,), fixed_end=(x,), start_conditions=[y])
+    with pytest.raises(BHError, match="1 start \\+ 1 start conditions \\+ 1 end conditions for 2 states"):
+        solve(S, 1.0, {x: 0.0}, {x: 1.0})

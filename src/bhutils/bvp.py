@@ -138,28 +138,35 @@ class _Core:
         states, params = list(system.states), list(system.parameters)
         n, npar = len(states), len(params)
         self.n = n
-        x = ca.SX.sym("x", n)
-        p = ca.SX.sym("p", npar)
         args = [states, params]
         if system.mass is None:
+            self.sym = ca.SX
+            x = ca.SX.sym("x", n)
+            p = ca.SX.sym("p", npar)
             f = to_casadi(list(system.rhs), args, "rhs")(x, p)
             z = ca.SX(0, 1)
             alg = []
         else:
+            # The mass matrix is factorised numerically at every evaluation (a QR linear-solver node):
+            # a symbolic solve of a (2n+m)-square matrix makes expressions too large to compile.
+            self.sym = ca.MX
+            x = ca.MX.sym("x", n)
+            p = ca.MX.sym("p", npar)
             k = system.mass.shape[0]
             Mf = to_casadi(list(system.mass), args, "mass")(x, p)
             rf = to_casadi(list(system.rhs), args, "r")(x, p)
             Mm = ca.reshape(Mf, k, k).T  # sympy lists row by row
-            y = ca.solve(Mm, rf)
+            y = ca.solve(Mm, rf, "qr")
             f, z = y[:n], y[n:]
             alg = list(system.algebraic)
         cost = system.cost
-        c = to_casadi([sp.sympify(cost)], [states + alg, params], "cost")(ca.vertcat(x, z), p) if cost is not None else ca.SX(0)
+        zero = self.sym.zeros(1, 1)
+        c = to_casadi([sp.sympify(cost)], [states + alg, params], "cost")(ca.vertcat(x, z), p) if cost is not None else zero
         names = list(system.controls)
         if names:
             u = to_casadi([sp.sympify(e) for e in system.controls.values()], [states + alg, params], "controls")(ca.vertcat(x, z), p)
         else:
-            u = ca.SX(0, 1)
+            u = self.sym(0, 1)
         self.control_names = tuple(names)
         self.has_cost = cost is not None
         self.x, self.p = x, p
@@ -170,6 +177,13 @@ class _Core:
         self.FJ = ca.Function("FJ", [x, p], [f, Jf])
         self.FdF = ca.Function("FdF", [x, p], [f, ca.mtimes(Jf, f)])
         self.out = ca.Function("out", [x, p], [u, c])
+        if system.start_conditions:
+            xs, ps = ca.SX.sym("x", n), ca.SX.sym("p", npar)
+            g = to_casadi(list(system.start_conditions), args, "start")(xs, ps)
+            # Evaluated once per Newton iteration only: CasADi's virtual machine is fast enough.
+            self.start_conditions = ca.Function("start", [xs, ps], [g, ca.densify(ca.jacobian(g, xs))])
+        else:
+            self.start_conditions = None
         self._maps: dict = {}
         self.deps = self._dependencies()
 
@@ -434,19 +448,29 @@ class _StartResult:
             setattr(self, s, kw.get(s))
 
 
-def _residual(V, xe, S, s_val, E, e_val):
+def _residual(V, xe, S, s_val, E, e_val, g0=None):
+    """[fixed start states − values; start conditions g(x(0)); continuity; fixed end states − values]."""
     r_start = V[S, 0] - s_val
     r_cont = (xe[:, :-1] - V[:, 1:]).ravel(order="F")
     r_end = xe[E, -1] - e_val
-    return np.concatenate([r_start, r_cont, r_end])
+    if g0 is None:
+        return np.concatenate([r_start, r_cont, r_end])
+    return np.concatenate([r_start, np.ravel(g0), r_cont, r_end])
 
 
-def _assemble_jacobian(Jseg, n, M, S, E):
-    nS, nE = len(S), len(E)
+def _start_rows(n, S, D0=None):
+    """The Jacobian rows of the start conditions: unit rows for the fixed states, then ∂g/∂x(0)."""
+    R = np.zeros((len(S), n))
+    R[np.arange(len(S)), S] = 1.0
+    return R if D0 is None else np.vstack([R, D0])
+
+
+def _assemble_jacobian(Jseg, n, M, S, E, D0=None):
+    R0 = _start_rows(n, S, D0)
+    nS, nE = R0.shape[0], len(E)
     rows = nS + n * (M - 1) + nE
     J = np.zeros((rows, n * M))
-    for a, i in enumerate(S):
-        J[a, i] = 1.0
+    J[:nS, :n] = R0
     for j in range(M - 1):
         r0 = nS + j * n
         J[r0 : r0 + n, j * n : (j + 1) * n] = Jseg[:, j * n : (j + 1) * n]
@@ -494,15 +518,26 @@ class _Condensed:
     (chord steps), see :func:`_newton_core`.
     """
 
-    def __init__(self, Jseg, n, M, S, E):
+    def __init__(self, Jseg, n, M, S, E, D0=None):
         self.n, self.M, self.S, self.E = n, M, S, E
-        mask = np.ones(n, dtype=bool)
-        mask[S] = False
-        free = np.flatnonzero(mask)
-        self.nF = len(free)
         G = Jseg.reshape(n, M, n).transpose(1, 0, 2)
-        A = np.zeros((M, n, len(free)))
-        A[0][free, np.arange(len(free))] = 1.0
+        if D0 is None:
+            mask = np.ones(n, dtype=bool)
+            mask[S] = False
+            free = np.flatnonzero(mask)
+            self.nF, self.n0, self._P0 = len(free), len(S), None
+            A = np.zeros((M, n, len(free)))
+            A[0][free, np.arange(len(free))] = 1.0
+        else:
+            # General start conditions: δV_0 = N z + b_0 with N spanning the null space of their rows.
+            R0 = _start_rows(n, S, D0)
+            U0, s0, W0 = np.linalg.svd(R0)
+            r0 = int(np.count_nonzero(s0 > 1e-12 * s0[0])) if s0.size else 0
+            N = W0[r0:].T
+            self.nF, self.n0 = N.shape[1], R0.shape[0]
+            self._P0 = np.linalg.pinv(R0, rcond=1e-12)
+            A = np.zeros((M, n, self.nF))
+            A[0] = N
         for j in range(M - 1):
             A[j + 1] = G[j] @ A[j]
         self.G, self.A = G, A
@@ -526,10 +561,13 @@ class _Condensed:
     def step(self, r, V):
         """(δ, rank of the full Jacobian, unexplained fraction ‖J δ + r‖ / ‖r‖) for the residual r."""
         n, M, S, E = self.n, self.M, self.S, self.E
-        nS = len(S)
+        nS = self.n0
         rc = r[nS : nS + n * (M - 1)].reshape(M - 1, n)
         b = np.zeros((M, n))
-        b[0][S] = -r[:nS]
+        if self._P0 is None:
+            b[0][S] = -r[:nS]
+        else:
+            b[0] = -self._P0 @ r[:nS]
         G = self.G
         for j in range(M - 1):
             b[j + 1] = G[j] @ b[j] + rc[j]
@@ -545,29 +583,34 @@ def _newton(cp, T, M, K, V, S, s_val, E, e_val, tol, max_iter, check_singular, p
     kern = cp.core.kernels(M)
     n = cp.n
     h = T / (M * K)
+    gfun = cp.core.start_conditions
 
     def evaluate(Vt):
         xe, _, _ = kern.propagate(Vt, cp.p, h, K)
-        return _residual(Vt, xe, S, s_val, E, e_val)
+        g0 = None if gfun is None else np.asarray(gfun(Vt[:, 0], cp.p)[0]).ravel()
+        return _residual(Vt, xe, S, s_val, E, e_val, g0)
 
     def linearise(Vt):
         xe, _, Jseg = kern.propagate(Vt, cp.p, h, K, jac=True)
-        return xe, Jseg
+        if gfun is None:
+            return xe, Jseg, None, None
+        g0, D0 = gfun(Vt[:, 0], cp.p)
+        return xe, Jseg, np.asarray(g0).ravel(), np.asarray(D0)
 
     with np.errstate(over="ignore", invalid="ignore"):
         return _newton_core(cp, M, V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n,
                             linearise, evaluate, memo)
 
 
-def _step(Jseg, r, V, n, M, S, E):
+def _step(Jseg, r, V, n, M, S, E, D0=None):
     """Newton step (δ, rank, unexplained, full Jacobian or None, condensed factorisation or None).
 
     Condensed if that is stable, else the full block system.
     """
-    factor = _Condensed(Jseg, n, M, S, E)
+    factor = _Condensed(Jseg, n, M, S, E, D0)
     if factor.ok:
         return (*factor.step(r, V), None, factor)
-    J = _assemble_jacobian(Jseg, n, M, S, E)
+    J = _assemble_jacobian(Jseg, n, M, S, E, D0)
     return (*_newton_step(J, r, V), J, None)
 
 
@@ -612,9 +655,9 @@ def _newton_core(cp, M, V, S, s_val, E, e_val, tol, max_iter, check_singular, po
         if rn is not None:
             return V, 0, nfev, rn, "", False
     for it in range(max_iter + 1):
-        xe, Jseg = linearise(V)
+        xe, Jseg, g0, D0 = linearise(V)
         nfev += 1
-        r = _residual(V, xe, S, s_val, E, e_val)
+        r = _residual(V, xe, S, s_val, E, e_val, g0)
         if not np.all(np.isfinite(r)) or not np.all(np.isfinite(Jseg)):
             return V, it, nfev, np.inf, "the integration overflowed (non-finite states)", False
         rn = float(np.max(np.abs(r)))
@@ -623,7 +666,7 @@ def _newton_core(cp, M, V, S, s_val, E, e_val, tol, max_iter, check_singular, po
         if rn <= tol:
             if polish and rn > 1e-3 * tol and it < max_iter:
                 # One more Newton step: quadratic convergence takes the residual to round-off.
-                delta, _, _, _, factor = _step(Jseg, r, V, n, M, S, E)
+                delta, _, _, _, factor = _step(Jseg, r, V, n, M, S, E, D0)
                 if memo is not None:
                     memo["factor"] = factor
                 Vt = V + delta.reshape(n, M, order="F")
@@ -637,7 +680,7 @@ def _newton_core(cp, M, V, S, s_val, E, e_val, tol, max_iter, check_singular, po
         history.append(rn)
         if len(history) > 6 and rn > 0.5 * history[-5]:
             return V, it, nfev, rn, f"Newton stalled at residual {rn:.3g} (a local minimum of the mismatch)", False
-        delta, rank, unexplained, J, factor = _step(Jseg, r, V, n, M, S, E)
+        delta, rank, unexplained, J, factor = _step(Jseg, r, V, n, M, S, E, D0)
         if memo is not None:
             memo["factor"] = factor
         r2 = float(r @ r)
@@ -670,7 +713,7 @@ def _newton_core(cp, M, V, S, s_val, E, e_val, tol, max_iter, check_singular, po
         if not accepted:
             # Levenberg–Marquardt fallback on the same linearisation.
             if J is None:
-                J = _assemble_jacobian(Jseg, n, M, S, E)
+                J = _assemble_jacobian(Jseg, n, M, S, E, D0)
             JtJ = J.T @ J
             g = J.T @ r
             d = np.maximum(np.diag(JtJ), 1e-12)
@@ -930,8 +973,9 @@ def verify(solution: Solution, *, tol: float | None = None, mismatch_tol: float 
     Hermite interpolant through its steps), ``cost`` (∫ C dt of the re-integration),
     ``nfev`` and ``ok``.  ``solution.converged`` becomes True only if the
     solver succeeded, every boundary residual (recomputed from ``solution.x``)
-    is ≤ ``tol`` and the terminal mismatch and the deviation are ≤ ``mismatch_tol``;
-    ``solution.reason`` says what failed.
+    is ≤ ``tol`` (with the system's ``start_conditions`` at x(0), reported in
+    ``verification["start_conditions"]``) and the terminal mismatch and the
+    deviation are ≤ ``mismatch_tol``; ``solution.reason`` says what failed.
     """
     from scipy.integrate import solve_ivp
 
@@ -990,6 +1034,10 @@ def verify(solution: Solution, *, tol: float | None = None, mismatch_tol: float 
     ver["ok"] = bool(ok_ivp and worst_mism <= mismatch_tol and dev <= mismatch_tol)
     solution.verification = ver
     worst_bc = _boundary(solution)
+    if cp.core.start_conditions is not None:
+        g0 = np.asarray(cp.core.start_conditions(solution.x[:, 0], cp.p)[0]).ravel()
+        ver["start_conditions"] = {str(c): float(v) for c, v in zip(solution.system.start_conditions, g0)}
+        worst_bc = max(worst_bc, float(np.max(np.abs(g0))))
     reasons = []
     if not solution.solver_success:
         reasons.append(solution.message or "the solver did not report success")
@@ -1138,9 +1186,11 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
     E = np.array([idx[s] for s in system.fixed_end], dtype=int)
     s_val = np.array([start[s] for s in system.fixed_start])
     e_val = np.array([end[s] for s in system.fixed_end])
-    if len(S) + len(E) != n:
+    nC = len(system.start_conditions)
+    if len(S) + nC + len(E) != n:
+        extra = f" + {nC} start conditions" if nC else ""
         raise BHError(
-            f"the two-point problem is not square: {len(S)} start + {len(E)} end conditions for {n} states"
+            f"the two-point problem is not square: {len(S)} start{extra} + {len(E)} end conditions for {n} states"
         )
     nodes = np.linspace(0.0, T, M + 1)[:-1]
     nodes_ext = np.append(nodes, T)
@@ -1370,8 +1420,10 @@ def _solve_scipy(cp, T, start, end, guess, *, tol, max_nodes, raise_on_failure, 
     idx = {s: i for i, s in enumerate(system.states)}
     S = [idx[s] for s in system.fixed_start]
     E = [idx[s] for s in system.fixed_end]
-    if len(S) + len(E) != n:
-        raise BHError(f"the two-point problem is not square: {len(S)} + {len(E)} conditions for {n} states")
+    gfun = cp.core.start_conditions
+    nC = len(system.start_conditions)
+    if len(S) + nC + len(E) != n:
+        raise BHError(f"the two-point problem is not square: {len(S)} + {nC} + {len(E)} conditions for {n} states")
     s_val = np.array([start[s] for s in system.fixed_start])
     e_val = np.array([end[s] for s in system.fixed_end])
     nodes0 = int(options.pop("nodes", 41))
@@ -1385,17 +1437,20 @@ def _solve_scipy(cp, T, start, end, guess, *, tol, max_nodes, raise_on_failure, 
         X0 = _guess_from_user(guess, system, T, tg)
 
     def bc(ya, yb):
-        return np.concatenate([ya[S] - s_val, yb[E] - e_val])
+        parts = [ya[S] - s_val]
+        if gfun is not None:
+            parts.append(np.asarray(gfun(ya, cp.p)[0]).ravel())
+        return np.concatenate(parts + [yb[E] - e_val])
 
     nS = len(S)
 
     def bc_jac(ya, yb):
         A = np.zeros((n, n))
         B = np.zeros((n, n))
-        for a, i in enumerate(S):
-            A[a, i] = 1.0
+        A[: nS + nC] = _start_rows(n, np.asarray(S, dtype=int),
+                                    None if gfun is None else np.asarray(gfun(ya, cp.p)[1]))
         for b, i in enumerate(E):
-            B[nS + b, i] = 1.0
+            B[nS + nC + b, i] = 1.0
         return A, B
 
     res = solve_bvp(num.f, bc, tg, X0, fun_jac=num.jac, bc_jac=bc_jac, tol=tol, max_nodes=max_nodes,

@@ -142,8 +142,10 @@ def _first_order_lagrange_problem(basis: QuasiBasis, g, name: str, formulation: 
         fixed_end=tuple(q),
         coordinates=tuple(q),
         info={"n": n, "m": m, "formulation": formulation, "count_formula": "2n+m", "accelerations": qdd,
-              "multipliers": tuple(mu)},
+              "multipliers": tuple(mu), "basis": basis, "raw_cost": g},
         cost=g,
+        # The equations carry only the differentiated constraints: the constraints themselves hold at t = 0.
+        start_conditions=tuple(basis.simplify((A[s, :] * sp.Matrix(qd))[0]) for s in range(m)),
     )
 
 

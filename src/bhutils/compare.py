@@ -7,7 +7,8 @@ from the *same* guesses.  The forms have different states, so a guess is
 built once in Boltzmann–Hamel variables (q, u^I, μ) and mapped to the others:
 q̇ = Φ_I u^I for the multiplier form (μ unchanged) and p = Ψᵀ(μ_σ, ∂C/∂u^I) for
 Pontryagin's costate.  The multiplier form carries the constraint as an
-ODE, so its boundary conditions add the constraint itself at t = 0.
+ODE, so its boundary conditions add the constraint itself at t = 0 (the
+system's ``start_conditions``, which :func:`bhutils.bvp.solve` imposes too).
 """
 
 from __future__ import annotations
@@ -95,7 +96,8 @@ class FormulationComparison:
         self.p_of = sp.lambdify([q, uf, mu], list((B.Psi.T * sp.Matrix(mu + [sp.diff(C, v) for v in uf])).subs(vals)))
         self.Psi_free = sp.lambdify([q], list(B.Psi[B.m:, :].subs(vals)))
         self.Phi_constrained = sp.lambdify([q], list(B.Phi[:, :B.m].subs(vals)))
-        self.constraint = sp.lambdify([q, list(B.qdot)], list(B.Psi[:B.m, :].subs(vals) * sp.Matrix(B.qdot)))
+        LM = systems["LM"]  # its start_conditions are the constraints a(q) q̇, which its ODE only differentiates
+        self.constraint = sp.lambdify([list(LM.states)], [sp.sympify(c).subs(vals) for c in LM.start_conditions])
         self.t = np.linspace(0.0, ex.T, NODES)
         self.q0 = np.array([ex.start[c] for c in q])
         self.q1 = np.array([ex.end[c] for c in q])
@@ -142,7 +144,7 @@ class FormulationComparison:
         def bc(ya, yb):
             parts = [ya[:n] - q0, yb[:n] - q1]
             if extra:  # the constraint itself at t = 0 (its derivatives are in the ODE)
-                parts.append(np.asarray(self.constraint(ya[:n], ya[n:2 * n]), float))
+                parts.append(np.asarray(self.constraint(ya), float).ravel())
             return np.concatenate(parts)
 
         mesh = self.t if t0 is None else t0

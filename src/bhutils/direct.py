@@ -219,7 +219,8 @@ def _system_problem(system) -> DirectProblem:
     if info.get("basis") is not None and info.get("raw_cost", system.cost) is not None:
         basis = info["basis"]
         raw = info.get("raw_cost", system.cost)
-        if "kinematic" in str(info.get("formulation", "")):
+        formulation = str(info.get("formulation", ""))
+        if "kinematic" in formulation or formulation == "vakonomic":
             return _kinematic_problem(basis, raw)
         return _dynamic_problem(basis, info.get("lagrangian"), raw, parameters=system.parameters)
     if system.cost is None:

@@ -77,7 +77,7 @@ class SegmentKernels:
         n, npar = core.n, core.p.shape[0]
         self.n, self.M = n, int(M)
         A, B = rk8_tableau()
-        xs, ps = ca.SX.sym("x", n), ca.SX.sym("p", npar)
+        xs, ps = core.sym.sym("x", n), core.sym.sym("p", npar)
         fa = core.Faug(xs, ps)
         fj = ca.Function("fj", [xs, ps], [fa, ca.jacobian(fa[:n], xs)])
 
@@ -144,8 +144,8 @@ class PointKernels:
         import casadi as ca
 
         n, npar = core.n, core.p.shape[0]
-        xs, ps = ca.SX.sym("x", n), ca.SX.sym("p", npar)
-        ya = ca.SX.sym("y", n + 1)  # the states and the running cost, as the verification integrates them
+        xs, ps = core.sym.sym("x", n), core.sym.sym("p", npar)
+        ya = core.sym.sym("y", n + 1)  # the states and the running cost, as the verification integrates them
         fns = [ca.Function("bh_faug", [xs, ps], [core.Faug(xs, ps)]),
                ca.Function("bh_faug_y", [ya, ps], [core.Faug(ya[:n], ps)])]
         # Each map in a large and a small chunk, so a grid of any size wastes at most 7 evaluations.

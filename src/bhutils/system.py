@@ -68,6 +68,11 @@ class FirstOrderSystem:
         eliminated pointwise.  ``None`` means explicit, ẋ = rhs.
     algebraic : tuple of Symbol
         The algebraic unknowns z of the mass-matrix form.
+    start_conditions : tuple of sympy.Expr
+        Expressions in the states (and parameters) that must vanish at t = 0 in
+        a two-point problem, besides ``fixed_start``: the constraints
+        a^σ_i(q) q̇^i of a multiplier form, whose equations carry only their
+        time derivatives.
     """
 
     states: tuple
@@ -83,6 +88,7 @@ class FirstOrderSystem:
     info: Mapping = field(default_factory=dict)
     mass: Any = None
     algebraic: tuple = ()
+    start_conditions: tuple = ()
 
     def __post_init__(self):
         states = tuple(self.states)
@@ -109,6 +115,12 @@ class FirstOrderSystem:
         object.__setattr__(self, "coordinates", tuple(self.coordinates))
         object.__setattr__(self, "controls", dict(self.controls))
         object.__setattr__(self, "info", dict(self.info))
+        conditions = tuple(sp.sympify(c) for c in self.start_conditions)
+        stray = set().union(*[c.free_symbols for c in conditions]) - set(states) - set(self.parameters)
+        if stray:
+            raise SymbolError(f"start_conditions mention symbols that are not states or parameters: "
+                              f"{sorted(map(str, stray))}")
+        object.__setattr__(self, "start_conditions", conditions)
         allowed = set(states) | set(self.parameters) | set(self.inputs)
         unknown = (rhs.free_symbols | (self.mass.free_symbols if self.mass is not None else set())) - allowed
         if unknown:
@@ -173,6 +185,7 @@ class FirstOrderSystem:
             parameters=params,
             controls={k: sp.sympify(v).subs(values) for k, v in self.controls.items()},
             cost=None if self.cost is None else sp.sympify(self.cost).subs(values),
+            start_conditions=tuple(c.subs(values) for c in self.start_conditions),
         )
 
     def time_derivative(self, expr):
