@@ -366,3 +366,24 @@ def test_start_conditions_are_validated():
     S = FirstOrderSystem(states=(x, y), rhs=[y, -x], fixed_start=(x,), fixed_end=(x,), start_conditions=[y])
     with pytest.raises(BHError, match="1 start \\+ 1 start conditions \\+ 1 end conditions for 2 states"):
         solve(S, 1.0, {x: 0.0}, {x: 1.0})
+
+
+def test_dynamic_classical_form_gives_theorem_2s_cost():
+    """The rigid body (m = 0) in the 4n + m Euler–Poisson form, through `solve`, against Theorem 2."""
+    from bhutils.classical import dynamic_classical
+
+    ex = E.rigid_body(inertia=(1, 2, 3))
+    B = ex.basis
+    D = dynamic_classical(B, ex.lagrangian, ex.cost)
+    qdot = D.fixed_start[B.n:]
+
+    def ordinary(values):  # (q, u) → (q, q̇ = Φ(q) u)
+        q = {c: values[c] for c in B.q}
+        Phi = B.Phi.subs(q)
+        u = sp.Matrix([values.get(s, 0.0) for s in B.u])
+        return {**q, **{v: float(e) for v, e in zip(qdot, Phi * u)}}
+
+    classical = solve(D, ex.T, ordinary(ex.start), ordinary(ex.end))
+    minimal = solve(dynamic_optimal_control(B, ex.lagrangian, ex.cost), ex.T, ex.start, ex.end)
+    assert classical.converged and minimal.converged
+    assert abs(classical.cost - minimal.cost) <= 1e-9 * minimal.cost
