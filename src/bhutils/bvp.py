@@ -75,7 +75,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 import sympy as sp
 
-from .errors import BHError, ConvergenceError, ShapeError, SingularError, SymbolError
+from .errors import BHError, ConvergenceError, ShapeError, SingularError, SymbolError, check_horizon
 from .solution import Solution
 from .shooting import PointKernels, SegmentKernels
 from .system import FirstOrderSystem, symbol_name
@@ -168,10 +168,7 @@ class _Core:
         else:
             u = self.sym(0, 1)
         self.control_names = tuple(names)
-        self.has_cost = cost is not None
-        self.x, self.p = x, p
-        self.f_expr, self.c_expr = f, c
-        self.F = ca.Function("F", [x, p], [f])
+        self.p = p
         self.Faug = ca.Function("Faug", [x, p], [ca.vertcat(f, c)])
         Jf = ca.jacobian(f, x)
         self.FJ = ca.Function("FJ", [x, p], [f, Jf])
@@ -292,18 +289,6 @@ def compile(problem, parameters: Mapping | None = None) -> CompiledProblem:  # n
 
 
 # ----------------------------------------------------------------------------- validation
-def _check_T(T) -> float:
-    try:
-        Tf = float(T)
-    except (TypeError, ValueError):
-        raise BHError(f"T must be a number; got {T!r}") from None
-    if not np.isfinite(Tf):
-        raise BHError(f"T must be finite; got {T}")
-    if Tf <= 0:
-        raise BHError(f"T must be positive; got {T}")
-    return Tf
-
-
 def _check_boundary(system: FirstOrderSystem, values: Mapping, fixed: Sequence, which: str) -> dict:
     if not isinstance(values, Mapping):
         raise BHError(f"{which} must be a dict {{state symbol: number}}; got {type(values).__name__}")
@@ -1128,7 +1113,7 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
     Solution
     """
     t_begin = time.perf_counter()
-    T = _check_T(T)
+    T = check_horizon(T)
     if method not in ("indirect", "solve_bvp", "direct"):
         raise BHError(f"unknown method {method!r}; use 'indirect', 'solve_bvp' or 'direct'")
     if isinstance(problem, CompiledProblem):

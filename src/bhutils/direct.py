@@ -45,7 +45,6 @@ agrees with the indirect solution's constant μ₂ to about 1e-6 at N = 16).
 
 from __future__ import annotations
 
-import math
 import time
 import weakref
 from collections.abc import Callable, Mapping
@@ -57,7 +56,7 @@ import sympy as sp
 
 from .basis import QuasiBasis
 from .casadi_bridge import to_casadi
-from .errors import BHError, ConvergenceError, CostError, ShapeError, SymbolError
+from .errors import BHError, ConvergenceError, CostError, ShapeError, SymbolError, check_horizon
 from .solution import Solution
 from .system import FirstOrderSystem, symbol_name
 
@@ -667,16 +666,6 @@ def _state_function(guess, states, T):
 
 
 # --------------------------------------------------------------------------- API
-def _check_T(T) -> float:
-    try:
-        Tf = float(T)
-    except (TypeError, ValueError):
-        raise ValueError(f"T must be a positive number; got {T!r}") from None
-    if not math.isfinite(Tf) or Tf <= 0:
-        raise ValueError(f"T must be a positive finite number; got {T!r}")
-    return Tf
-
-
 def _prepare(problem, T, start, end, parameters, cost, lagrangian, kind):
     prob = direct_problem(problem, cost=cost, lagrangian=lagrangian, kind=kind)
     dflt = prob.defaults
@@ -685,7 +674,7 @@ def _prepare(problem, T, start, end, parameters, cost, lagrangian, kind):
     end = dflt.get("end") if end is None else end
     if T is None:
         raise ValueError("T is required")
-    Tf = _check_T(T)
+    Tf = check_horizon(T)
     x0 = _endpoint_values(prob, start, "start")
     xT = _endpoint_values(prob, end, "end")
     values = _parameter_values(prob, dflt.get("values") if parameters is None else parameters)

@@ -127,31 +127,33 @@ class NativeFunction:
         self.n_in, self.n_out = fn.n_in(), fn.n_out()
         self._in_shape = [fn.size_in(i) for i in range(self.n_in)]
         self._out_shape = [fn.size_out(i) for i in range(self.n_out)]
-        self._ibuf = [np.zeros(int(np.prod(s))) for s in self._in_shape]
-        self._obuf = [np.zeros(int(np.prod(s))) for s in self._out_shape]
+        self._ibuf, self._obuf, self._keep, self._ptrs = self._buffers()
         # Column-major views: CasADi stores matrices by columns, NumPy assigns through the view.
         self._iview = [b.reshape(s, order="F") for b, s in zip(self._ibuf, self._in_shape)]
         self._oview = [b.reshape(s, order="F") for b, s in zip(self._obuf, self._out_shape)]
-        self._arg = (ctypes.c_void_p * max(fn.sz_arg(), 1))()
-        self._res = (ctypes.c_void_p * max(fn.sz_res(), 1))()
-        for i, b in enumerate(self._ibuf):
-            self._arg[i] = b.ctypes.data
-        for i, b in enumerate(self._obuf):
-            self._res[i] = b.ctypes.data
-        self._iw = np.zeros(max(fn.sz_iw(), 1), dtype=np.int64)
-        self._w = np.zeros(max(fn.sz_w(), 1))
-        self._ptrs = (ctypes.addressof(self._arg), ctypes.addressof(self._res), self._iw.ctypes.data,
-                      self._w.ctypes.data, 0)
+
+    def _buffers(self):
+        """Input and output buffers, work arrays and the argument tuple of one calling context.
+
+        Returns (inputs, outputs, owner, pointers): ``owner`` holds every array the
+        pointers refer to and must live as long as they are used.
+        """
+        fn = self.fn
+        ibuf = [np.zeros(int(np.prod(s))) for s in self._in_shape]
+        obuf = [np.zeros(int(np.prod(s))) for s in self._out_shape]
+        arg = (ctypes.c_void_p * max(fn.sz_arg(), 1))(*[b.ctypes.data for b in ibuf])
+        res = (ctypes.c_void_p * max(fn.sz_res(), 1))(*[b.ctypes.data for b in obuf])
+        iw = np.zeros(max(fn.sz_iw(), 1), dtype=np.int64)
+        w = np.zeros(max(fn.sz_w(), 1))
+        ptrs = (ctypes.addressof(arg), ctypes.addressof(res), iw.ctypes.data, w.ctypes.data, 0)
+        return ibuf, obuf, (ibuf, obuf, arg, res, iw, w), ptrs
 
     def _load(self, i: int, a) -> None:
+        """Copy input i into its buffer (the cases :meth:`__call__` does not take inline)."""
         view = self._iview[i]
-        if type(a) is np.ndarray:
-            if a.shape == view.shape:
-                view[...] = a
-                return
-            if a.ndim == 1 and a.shape[0] == self._ibuf[i].shape[0]:
-                self._ibuf[i][:] = a
-                return
+        if type(a) is np.ndarray and a.ndim == 1 and a.shape[0] == self._ibuf[i].shape[0]:
+            self._ibuf[i][:] = a
+            return
         a = np.asarray(a, dtype=float)
         buf = self._ibuf[i]
         if a.size == buf.size:
@@ -189,22 +191,14 @@ class NativeFunction:
         threads at once).  ``ode=True`` gives the ``(t, x) ↦`` signature of
         :func:`scipy.integrate.solve_ivp`.
         """
-        fn = self.fn
         if len(rest) != self.n_in - 1:
             raise TypeError(f"{self.name} takes {self.n_in} inputs; bind_first got {len(rest)} besides x")
-        ibuf = [np.zeros(b.size) for b in self._ibuf]
-        obuf = [np.zeros(b.size) for b in self._obuf]
+        ibuf, obuf, keep, ptrs = self._buffers()  # the closure owns the memory the pointers refer to
         for b, r in zip(ibuf[1:], rest):
             r = np.asarray(r, dtype=float).ravel(order="F")
             if r.size != b.size:
                 raise ValueError(f"{self.name}: a bound input has {r.size} elements where {b.size} are expected")
             b[:] = r
-        arg = (ctypes.c_void_p * max(fn.sz_arg(), 1))(*[b.ctypes.data for b in ibuf])
-        res = (ctypes.c_void_p * max(fn.sz_res(), 1))(*[b.ctypes.data for b in obuf])
-        iw = np.zeros(max(fn.sz_iw(), 1), dtype=np.int64)
-        w = np.zeros(max(fn.sz_w(), 1))
-        keep = (ibuf, obuf, arg, res, iw, w)  # the closure owns the memory the pointers refer to
-        ptrs = (ctypes.addressof(arg), ctypes.addressof(res), iw.ctypes.data, w.ctypes.data, 0)
         x_buf, out, c, name = ibuf[0], obuf[0], self._c, self.name
 
         def call(x, _keep=keep):

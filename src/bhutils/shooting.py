@@ -133,8 +133,8 @@ class SegmentKernels:
 class PointKernels:
     """Point-wise functions of a system (a ``bvp._Core``): [f; C] at one state, and chunked maps.
 
-    ``faug(x, p)`` is the right-hand side with the cost integrand appended;
-    :meth:`ode_rhs` binds it for the verification's ``solve_ivp``; :meth:`pointwise` evaluates f with ∂f/∂x,
+    :meth:`ode_rhs` is the right-hand side with the cost integrand appended,
+    bound for the verification's ``solve_ivp``; :meth:`pointwise` evaluates f with ∂f/∂x,
     (∂f/∂x) f, or the controls and cost at many states.
     """
 
@@ -144,20 +144,19 @@ class PointKernels:
         import casadi as ca
 
         n, npar = core.n, core.p.shape[0]
-        xs, ps = core.sym.sym("x", n), core.sym.sym("p", npar)
+        ps = core.sym.sym("p", npar)
         ya = core.sym.sym("y", n + 1)  # the states and the running cost, as the verification integrates them
-        fns = [ca.Function("bh_faug", [xs, ps], [core.Faug(xs, ps)]),
-               ca.Function("bh_faug_y", [ya, ps], [core.Faug(ya[:n], ps)])]
+        fns = [ca.Function("bh_faug_y", [ya, ps], [core.Faug(ya[:n], ps)])]
         # Each map in a large and a small chunk, so a grid of any size wastes at most 7 evaluations.
         for C in self.CHUNKS:
             fns += [core.FJ.map(f"bh_fj_c{C}", "serial", C, [1], []),
                     core.FdF.map(f"bh_fdf_c{C}", "serial", C, [1], []),
                     core.out.map(f"bh_out_c{C}", "serial", C, [1], [])]
         compiled = native_many(fns, f"bh_pt_n{n}")
-        self.faug, self._faug_y = compiled[0], compiled[1]
-        self._maps = {C: dict(zip(("fj", "fdf", "out"), compiled[2 + 3 * i : 5 + 3 * i]))
+        self._faug_y = compiled[0]
+        self._maps = {C: dict(zip(("fj", "fdf", "out"), compiled[1 + 3 * i : 4 + 3 * i]))
                       for i, C in enumerate(self.CHUNKS)}
-        self.backend = self.faug.backend
+        self.backend = self._faug_y.backend
 
     def ode_rhs(self, p: np.ndarray) -> Callable:
         """``(t, y) ↦ ẏ`` for y = (x, ∫ C dt), parameters bound: the right-hand side for ``solve_ivp``."""
