@@ -43,7 +43,7 @@ def _vertical_disc_dynamic_by_hand() -> FirstOrderSystem:
         fixed_start=(x, y, th, ph, u3, u4), fixed_end=(x, y, th, ph, u3, u4),
         controls={"Q_3": sp.Rational(3, 2) * a3, "Q_4": sp.Rational(1, 4) * a4},
         cost=sp.Rational(9, 8) * a3**2 + sp.Rational(1, 32) * a4**2, coordinates=(x, y, th, ph),
-        name="vertical disc, dynamic (paper §5.2 by hand)", info={"multipliers": (m1, m2)},
+        name="vertical disc, dynamic (paper §5.2 by hand)", multipliers=(m1, m2),
     )
 
 

@@ -65,7 +65,7 @@ def test_lagrange_multipliers_equal_theorem_1(name):
     B, cost = KINEMATIC[name]()
     res, K = _lm_residual(B, cost)
     assert K.count == 2 * B.n + B.m and K.size == 2 * B.n + B.m
-    assert K.info["count_formula"] == "2n+m"
+    assert K.count_formula == "2n+m"
     assert K.fixed_start == K.fixed_end == B.q
     assert all(is_zero(e) for e in res)
 
@@ -88,7 +88,7 @@ def _pmp_residual(B, cost):
 def test_pmp_equals_theorem_1(name):
     B, cost = sleigh() if name == "chaplygin sleigh" else KINEMATIC[name]()
     res, P = _pmp_residual(B, cost)
-    assert P.size == 2 * B.n and P.info["count_formula"] == "2n"
+    assert P.size == 2 * B.n and P.count_formula == "2n"
     assert all(is_zero(e) for e in res)
 
 
@@ -141,7 +141,7 @@ def _dynamic_residual(E, points=2, seed=1):
     S = dynamic_optimal_control(B, E.lagrangian, E.cost)
     D = dynamic_classical(B, E.lagrangian, E.cost)
     n, m = B.n, B.m
-    assert D.count == 4 * n + m and D.info["count_formula"] == "4n+m"
+    assert D.count == 4 * n + m and D.count_formula == "4n+m"
     assert D.fixed_start == D.fixed_end == B.q + B.qdot
     qd = list(B.kinematics)
     qdd = [along(S, e) for e in qd]

@@ -162,19 +162,28 @@ def test_sphere_dynamics_hold(solved):
 def test_system_inputs_give_the_same_optimum():
     from bhutils.optimal import dynamic_optimal_control
 
+    from dataclasses import replace
+
     E = examples.falling_disc()
-    s_sys = solve_direct(kinematic_optimal_control(E.basis, E.cost), E.T, E.start, E.end,
-                         parameters=E.values, intervals=16)
+    S = kinematic_optimal_control(E.basis, E.cost)
+    s_sys = solve_direct(S, E.T, E.start, E.end, parameters=E.values, intervals=16)
+    # Without its recorded problem the system is read off its own equations (states q, controls u^I).
+    s_eq = solve_direct(replace(S, problem=None), E.T, E.start, E.end, parameters=E.values, intervals=16)
     s_ex = solve_direct((E.basis, E.cost), E.T, E.start, E.end, parameters=E.values, intervals=16)
-    assert s_sys.info["kind"] == "system" and s_ex.info["kind"] == "kinematic"
+    assert s_sys.info["kind"] == "kinematic" and s_eq.info["kind"] == "system"
+    assert s_ex.info["kind"] == "kinematic"
     assert s_sys.cost == pytest.approx(s_ex.cost, rel=1e-9)
+    assert s_eq.cost == pytest.approx(s_ex.cost, rel=1e-9)
 
     D = examples.vertical_disc(dynamic=True)
     sysd = dynamic_optimal_control(D.basis, D.lagrangian, D.cost)
-    s_sys = solve_direct(sysd, D.T, D.start, D.end, intervals=16)  # controls a^I, cost C(q, u, a)
+    s_sys = solve_direct(sysd, D.T, D.start, D.end, intervals=16)  # its recorded problem: controls Q_I
+    s_eq = solve_direct(replace(sysd, problem=None), D.T, D.start, D.end, intervals=16)  # a^I, C(q, u, a)
     s_bl = solve_direct((D.basis, D.lagrangian, D.cost), D.T, D.start, D.end, intervals=16)  # controls Q_I
-    assert sorted(s_sys.controls) == ["a_3", "a_4"] and sorted(s_bl.controls) == ["Q_3", "Q_4"]
+    assert sorted(s_eq.controls) == ["a_3", "a_4"]
+    assert sorted(s_sys.controls) == sorted(s_bl.controls) == ["Q_3", "Q_4"]
     assert s_sys.cost == pytest.approx(s_bl.cost, rel=1e-9)
+    assert s_eq.cost == pytest.approx(s_bl.cost, rel=1e-9)
 
 
 def test_multistart_records_every_start():

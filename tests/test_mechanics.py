@@ -282,7 +282,7 @@ def test_state_count_2n_minus_m(n):
         L = half * sum(v**2 for v in B.qdot) - sum(c**2 for c in q)
         S = boltzmann_hamel(B, L)
         assert S.size == len(S.states) == len(S.rhs) == 2 * n - m
-        assert S.info["n"] == n and S.info["m"] == m
+        assert S.n == n and S.m == m
 
 
 def test_state_count_examples(falling_bh, rigid):

@@ -116,7 +116,7 @@ def test_vertical_disc_dynamic_printed_system(vdisc_dynamic):
     j3, j4 = B.jerk[2:]
     mu1, mu2 = B.mu
     assert S.size == 4 * B.n - 2 * B.m == 12
-    assert S.info["count_formula"] == "4n-2m"
+    assert S.count_formula == "4n-2m"
     printed = {
         x: cos(ph) * u3, y: sin(ph) * u3, th: u3, ph: u4,
         j3: sp.Rational(4, 9) * (mu1 * sin(ph) - mu2 * cos(ph)) * u4,
@@ -194,7 +194,7 @@ def test_rigid_body_kappa_eqs_27_to_30(rigid):
     a1, a2, a3 = wd
     j1, j2, j3 = wdd
     e32, e13, e21 = Izz - Iyy, Ixx - Izz, Iyy - Ixx
-    kappa = sp.Matrix(S.info["kappa"])
+    kappa = sp.Matrix(S.kappa)
     printed = sp.Matrix([
         Iyy * e13 * a2 * u3 + Izz * e21 * u2 * a3 + e13**2 * u1 * u3**2 + e21**2 * u1 * u2**2
         - Ixx * j1 - Ixx * e32 * u2 * a3 - Ixx * e32 * a2 * u3,
@@ -224,7 +224,7 @@ def test_rigid_body_kappa_eqs_27_to_30(rigid):
 
 def test_rigid_body_eqs_20_and_31(rigid):
     E, S, II, w, wd, wdd = rigid
-    kappa = sp.Matrix(S.info["kappa"])
+    kappa = sp.Matrix(S.kappa)
     kdot = kappa.applyfunc(lambda e: along(S, e))
     # Eq. (20): κ̇ = κ × ω along the system's own flow.
     assert is_zero(kdot - kappa.cross(w))
@@ -253,7 +253,7 @@ def test_rigid_sphere():
     B = E.basis
     S = dynamic_optimal_control(B, E.lagrangian, E.cost)
     w, wd, wdd = sp.Matrix(B.u), sp.Matrix(B.a), sp.Matrix(B.jerk)
-    kappa = sp.Matrix(S.info["kappa"])
+    kappa = sp.Matrix(S.kappa)
     Pidd = 2 * wdd
     # §5.3 "κ = −Π̈ and λ = 0": with the corrected definitions κ = −𝕀·Π̈ and λ = κ + 𝕀·Π̈ = 0;
     # the printed κ = −Π̈ is false unless I = 1.

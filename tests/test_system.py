@@ -135,3 +135,23 @@ def test_construction_errors():
         FirstOrderSystem((x, x), [1, 2])
     with pytest.raises(SymbolError, match="not states, parameters or inputs.*p"):
         FirstOrderSystem((x,), [p * x])
+
+
+def test_typed_fields_record_the_problem_and_the_multipliers():
+    from dataclasses import replace
+
+    from bhutils import ControlProblem, examples, kinematic_optimal_control
+
+    E = examples.falling_disc()
+    S = kinematic_optimal_control(E.basis, E.cost)
+    assert S.kind == "kinematic" and S.problem.basis is E.basis and S.problem.cost == E.cost
+    assert (S.n, S.m) == (5, 2) and S.multipliers == E.basis.mu and S.costates == ()
+    # Substituting a parameter is recorded on the problem, so a transcription applies it too.
+    r = E.basis.parameters[0]
+    assert S.subs({r: 1}).problem.values == {r: 1} and r not in S.subs({r: 1}).parameters
+    with pytest.raises(ValueError, match="kind"):
+        ControlProblem("kinetic", E.basis, E.cost)
+    with pytest.raises(SymbolError, match="multipliers and costates must be states"):
+        replace(S, multipliers=(sp.Symbol("nu"),))
+    with pytest.raises(TypeError, match="ControlProblem"):
+        replace(S, problem={"kind": "kinematic"})

@@ -32,7 +32,7 @@ from .mechanics import (
     quasi_forces,
     quasi_lagrangian,
 )
-from .system import FirstOrderSystem, MassMatrixNumericSystem, NumericSystem
+from .system import ControlProblem, FirstOrderSystem, MassMatrixNumericSystem, NumericSystem
 
 __all__ = [
     "QuasiBasis",
@@ -72,6 +72,7 @@ __all__ = [
     "quasi_lagrangian",
     "constrained_lagrangian",
     "FirstOrderSystem",
+    "ControlProblem",
     "NumericSystem",
     "MassMatrixNumericSystem",
     "BHError",

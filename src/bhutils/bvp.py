@@ -881,12 +881,8 @@ def _dense(cp, t, x):
 
 
 def _costate_symbols(system):
-    info = system.info or {}
-    chosen = set(info.get("multipliers", ())) | set(info.get("costates", ()))
-    for s in system.states:
-        name = symbol_name(s)
-        if name.startswith("mu") or name.startswith("p_") or name.startswith("lambda"):
-            chosen.add(s)
+    """The multiplier and costate states, as the system declares them."""
+    chosen = set(system.multipliers) | set(system.costates)
     return [s for s in system.states if s in chosen]
 
 

@@ -19,7 +19,7 @@ from sympy.printing.conventions import split_super_sub
 from .basis import QuasiBasis, identically_singular
 from .errors import CostError, ShapeError, SingularError, SymbolError
 from .optimal import kinematic_cost
-from .system import FirstOrderSystem
+from .system import ControlProblem, FirstOrderSystem
 
 __all__ = [
     "lagrange_dalembert",
@@ -82,7 +82,9 @@ def lagrange_dalembert(
         inputs=tuple(inputs),
         name="Lagrange-d'Alembert with multipliers",
         coordinates=tuple(basis.q),
-        info={"n": n, "m": m, "formulation": "lagrange-multipliers", "count_formula": "2n+m"},
+        formulation="lagrange-multipliers",
+        count_formula="2n+m",
+        basis=basis,
     )
 
 
@@ -102,7 +104,8 @@ def _time_derivative(expr, pairs) -> sp.Expr:
     return sum((sp.diff(expr, x) * xd for x, xd in pairs), sp.Integer(0))
 
 
-def _first_order_lagrange_problem(basis: QuasiBasis, g, name: str, formulation: str) -> FirstOrderSystem:
+def _first_order_lagrange_problem(basis: QuasiBasis, g, name: str, formulation: str,
+                                  problem: ControlProblem) -> FirstOrderSystem:
     """Euler–Lagrange equations of ℓ = g(q, q̇) + μ_σ a^σ_i q̇^i with the constraints, mass-matrix form.
 
     With p_i = ∂g/∂q̇^i + μ_σ a^σ_i the equations are ṗ = ∂ℓ/∂q, i.e.
@@ -141,8 +144,12 @@ def _first_order_lagrange_problem(basis: QuasiBasis, g, name: str, formulation: 
         fixed_start=tuple(q),
         fixed_end=tuple(q),
         coordinates=tuple(q),
-        info={"n": n, "m": m, "formulation": formulation, "count_formula": "2n+m", "accelerations": qdd,
-              "multipliers": tuple(mu), "basis": basis, "raw_cost": g},
+        formulation=formulation,
+        count_formula="2n+m",
+        basis=basis,
+        problem=problem,
+        accelerations=qdd,
+        multipliers=tuple(mu),
         cost=g,
         # The equations carry only the differentiated constraints: the constraints themselves hold at t = 0.
         start_conditions=tuple(basis.simplify((A[s, :] * sp.Matrix(qd))[0]) for s in range(m)),
@@ -164,7 +171,7 @@ def kinematic_lagrange_multipliers(basis: QuasiBasis, cost) -> FirstOrderSystem:
     g = basis.to_ordinary(C)
     S = _first_order_lagrange_problem(
         basis, g, "kinematic optimal control, Lagrange multipliers in ordinary coordinates",
-        "kinematic-lagrange-multipliers",
+        "kinematic-lagrange-multipliers", ControlProblem("kinematic", basis, cost),
     )
     controls = {str(basis.u[I]): basis.simplify((basis.Psi[I, :] * sp.Matrix(basis.qdot))[0]) for I in basis.free}
     return replace(S, controls=controls)
@@ -182,7 +189,8 @@ def vakonomic(basis: QuasiBasis, lagrangian) -> FirstOrderSystem:
     """
     L = sp.sympify(lagrangian)
     basis.check_symbols("The Lagrangian", L, basis.qdot)
-    return _first_order_lagrange_problem(basis, L, "vakonomic equations (Lagrange multipliers)", "vakonomic")
+    return _first_order_lagrange_problem(basis, L, "vakonomic equations (Lagrange multipliers)", "vakonomic",
+                                         ControlProblem("kinematic", basis, L))
 
 
 def kinematic_pmp(basis: QuasiBasis, cost) -> FirstOrderSystem:
@@ -243,8 +251,12 @@ def kinematic_pmp(basis: QuasiBasis, cost) -> FirstOrderSystem:
         controls={str(v): wsol[v] for v in w},
         cost=basis.simplify(C.subs(wsol)),
         coordinates=tuple(q),
-        info={"n": n, "m": m, "formulation": "kinematic-pmp", "count_formula": "2n", "costates": p,
-              "hamiltonian": Hamiltonian},
+        formulation="kinematic-pmp",
+        count_formula="2n",
+        basis=basis,
+        problem=ControlProblem("kinematic", basis, cost),
+        costates=tuple(p),
+        hamiltonian=Hamiltonian,
     )
 
 
@@ -347,6 +359,9 @@ def dynamic_classical(basis: QuasiBasis, lagrangian, cost, *, parameters: Sequen
         controls={str(basis.Q[I]): Qf[k] for k, I in enumerate(basis.free)},
         cost=g,
         coordinates=tuple(q),
-        info={"n": n, "m": m, "formulation": "dynamic-euler-poisson", "count_formula": "4n+m",
-              "multipliers": tuple(mu), "ell": ell},
+        formulation="dynamic-euler-poisson",
+        count_formula="4n+m",
+        basis=basis,
+        problem=ControlProblem("dynamic", basis, cost, lagrangian, params),
+        multipliers=tuple(mu),
     )

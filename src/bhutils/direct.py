@@ -48,7 +48,7 @@ from __future__ import annotations
 import time
 import weakref
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -214,14 +214,14 @@ def _system_problem(system) -> DirectProblem:
     are the controls; ``system.cost`` is the running cost.  The multiplier and
     costate equations of the theorem are ignored.
     """
-    info = dict(system.info)
-    if info.get("basis") is not None and info.get("raw_cost", system.cost) is not None:
-        basis = info["basis"]
-        raw = info.get("raw_cost", system.cost)
-        formulation = str(info.get("formulation", ""))
-        if "kinematic" in formulation or formulation == "vakonomic":
-            return _kinematic_problem(basis, raw)
-        return _dynamic_problem(basis, info.get("lagrangian"), raw, parameters=system.parameters)
+    problem = system.problem
+    if problem is not None:
+        if problem.kind == "kinematic":
+            prob = _kinematic_problem(problem.basis, problem.cost)
+        else:
+            prob = _dynamic_problem(problem.basis, problem.lagrangian, problem.cost,
+                                    parameters=problem.parameters)
+        return _with_fixed_values(prob, problem.values)
     if system.cost is None:
         raise CostError("the system has no cost integrand")
     fixed = [s for s in system.states if s in set(system.fixed_start)]
@@ -255,6 +255,20 @@ def _system_problem(system) -> DirectProblem:
         kind="system", states=tuple(fixed), controls=controls, cost=cost, parameters=params,
         rhs=rhs, _build=build,
     )
+
+
+def _with_fixed_values(prob: DirectProblem, fixed: Mapping) -> DirectProblem:
+    """The same problem with some parameters already given values (see ``ControlProblem.values``)."""
+    if not fixed:
+        return prob
+    fixed = {k: float(v) for k, v in fixed.items() if k in prob.parameters}
+    rest = tuple(p for p in prob.parameters if p not in fixed)
+    build = prob._build
+
+    def build_fixed(self, values):
+        return build(prob, {**fixed, **values})
+
+    return replace(prob, parameters=rest, cost=sp.sympify(prob.cost).subs(fixed), _build=build_fixed)
 
 
 #: Built NLPs per problem (the NLP does not depend on the endpoints, which are bounds).

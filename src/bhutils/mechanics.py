@@ -168,5 +168,7 @@ def boltzmann_hamel(
         inputs=inputs,
         name="Boltzmann-Hamel equations (eqs. 5-6)",
         coordinates=tuple(basis.q),
-        info={"n": n, "m": m, "formulation": "boltzmann-hamel", "count_formula": "2n-m"},
+        formulation="boltzmann-hamel",
+        count_formula="2n-m",
+        basis=basis,
     )

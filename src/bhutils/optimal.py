@@ -25,7 +25,7 @@ import sympy as sp
 from .basis import QuasiBasis, identically_singular
 from .errors import CostError, SingularError
 from .mechanics import quasi_forces
-from .system import FirstOrderSystem
+from .system import ControlProblem, FirstOrderSystem
 
 __all__ = ["kinematic_cost", "kinematic_optimal_control", "dynamic_cost", "dynamic_optimal_control"]
 
@@ -142,8 +142,12 @@ def kinematic_optimal_control(basis: QuasiBasis, cost) -> FirstOrderSystem:
         controls={str(u): u for u in uf},
         cost=C,
         coordinates=tuple(basis.q),
-        info={"n": n, "m": m, "formulation": "kinematic-boltzmann-hamel", "count_formula": "2n",
-              "multipliers": tuple(mu), "hessian": H},
+        formulation="kinematic-boltzmann-hamel",
+        count_formula="2n",
+        basis=basis,
+        problem=ControlProblem("kinematic", basis, cost),
+        multipliers=tuple(mu),
+        hessian=H,
     )
 
 
@@ -240,7 +244,7 @@ def dynamic_optimal_control(basis: QuasiBasis, lagrangian, cost, *, parameters=(
 
         ``fixed_start`` = ``fixed_end`` = (q, u^A); ``controls`` maps "Q_<label>"
         to Q_I(q, u, a) (eq. 5; Euler's eqs. 17 for the rigid body); ``cost`` is C.
-        ``info["kappa"]`` holds κ_J (eq. 12) in the states, ``info["C"]`` the cost.
+        ``kappa`` holds κ_J (eq. 12) in the states, ``cost`` is C and ``problem`` the original problem.
         Only non-singularity of H is needed for the explicit form; a non-convex C
         with invertible H is accepted (its extremals need not be minima).
 
@@ -293,7 +297,11 @@ def dynamic_optimal_control(basis: QuasiBasis, lagrangian, cost, *, parameters=(
         controls=controls,
         cost=C,
         coordinates=tuple(basis.q),
-        info={"n": n, "m": m, "formulation": "dynamic-boltzmann-hamel", "count_formula": "4n-2m",
-              "multipliers": tuple(mu), "hessian": H, "C": C,
-              "kappa": tuple(kappa[J] for J in basis.free)},
+        formulation="dynamic-boltzmann-hamel",
+        count_formula="4n-2m",
+        basis=basis,
+        problem=ControlProblem("dynamic", basis, cost, lagrangian, params),
+        multipliers=tuple(mu),
+        hessian=H,
+        kappa=tuple(kappa[J] for J in basis.free),
     )

@@ -18,7 +18,10 @@ import sympy as sp
 
 from .errors import ShapeError, SymbolError
 
-__all__ = ["FirstOrderSystem", "NumericSystem", "MassMatrixNumericSystem", "symbol_name"]
+__all__ = ["FirstOrderSystem", "ControlProblem", "NumericSystem", "MassMatrixNumericSystem", "symbol_name"]
+
+#: The kinds of optimal-control problem a system can be derived from (paper §4 and §5).
+PROBLEM_KINDS = ("kinematic", "dynamic")
 
 
 def symbol_name(x) -> str:
@@ -33,6 +36,46 @@ def symbol_name(x) -> str:
     if type(x) is sp.Symbol:
         return x.name
     return str(x)
+
+
+@dataclass(frozen=True, eq=False)
+class ControlProblem:
+    """The optimal-control problem that a system of necessary conditions was derived from.
+
+    The indirect solver needs only the equations; the direct cross-check
+    (:mod:`bhutils.direct`) and the default seeding transcribe this original
+    problem instead, so every builder of necessary conditions records it.
+
+    Attributes
+    ----------
+    kind : str
+        ``"kinematic"`` (§4: minimise ∫ C(q, u^I) dt subject to q̇ = Φ_I u^I) or
+        ``"dynamic"`` (§5: minimise ∫ g(q, q̇, Q) dt subject to eq. 5).
+    basis : QuasiBasis
+        The quasi-basis, constraint rows first.
+    cost : sympy.Expr
+        The cost as the user gave it (before any rewriting).
+    lagrangian : sympy.Expr or None
+        The unconstrained L(q, q̇) of a dynamic problem.
+    parameters : tuple of Symbol
+        Constants of the Lagrangian or the cost beyond ``basis.parameters``.
+    values : dict
+        Parameters already replaced by numbers or expressions in the derived
+        system (:meth:`FirstOrderSystem.subs`); a transcription applies them too.
+    """
+
+    kind: str
+    basis: Any
+    cost: Any
+    lagrangian: Any = None
+    parameters: tuple = ()
+    values: Mapping = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.kind not in PROBLEM_KINDS:
+            raise ValueError(f"kind must be one of {PROBLEM_KINDS}; got {self.kind!r}")
+        object.__setattr__(self, "parameters", tuple(self.parameters))
+        object.__setattr__(self, "values", dict(self.values))
 
 
 @dataclass(frozen=True)
@@ -60,8 +103,30 @@ class FirstOrderSystem:
         The running cost as a function of the states.
     coordinates : tuple of Symbol
         The configuration coordinates q among the states.
-    info : dict
-        Further facts (n, m, formulation) that chapters report.
+    formulation : str
+        Which equations these are, e.g. ``"boltzmann-hamel"`` (eqs. 5–6),
+        ``"kinematic-boltzmann-hamel"`` (Theorem 1), ``"dynamic-boltzmann-hamel"``
+        (Theorem 2), ``"kinematic-pmp"``, ``"kinematic-lagrange-multipliers"``,
+        ``"vakonomic"``, ``"lagrange-multipliers"``, ``"dynamic-euler-poisson"``.
+    count_formula : str
+        The paper's count of the equations, e.g. ``"2n"``, ``"4n-2m"``.
+    basis : QuasiBasis or None
+        The quasi-basis the equations were derived in.
+    problem : ControlProblem or None
+        The original optimal-control problem (None for mechanics and hand-made systems).
+    multipliers : tuple of Symbol
+        The states that are constraint multipliers μ_σ.
+    costates : tuple of Symbol
+        The states that are costates p of a minimum-principle form.
+    hessian : sympy.Matrix or None
+        ∂²C/∂u^I∂u^J (Theorem 1) or ∂²C/∂a^A∂a^B (Theorem 2): the matrix whose
+        invertibility makes the equations explicit.
+    kappa : tuple of sympy.Expr
+        κ_J of eq. (12) in the states (Theorem 2).
+    hamiltonian : sympy.Expr or None
+        The minimum-principle Hamiltonian (Pontryagin forms).
+    accelerations : tuple of Symbol
+        The unknown accelerations of a mass-matrix form (q̈), as named in ``algebraic`` rows.
     mass : sympy.Matrix or None
         Mass-matrix (descriptor) form, as sympy's ``KanesMethod.mass_matrix_full``:
         ``mass · (ẋ, z) = rhs`` where z are ``algebraic`` unknowns (multipliers)
@@ -85,7 +150,16 @@ class FirstOrderSystem:
     controls: Mapping = field(default_factory=dict)
     cost: Any = None
     coordinates: tuple = ()
-    info: Mapping = field(default_factory=dict)
+    formulation: str = ""
+    count_formula: str = ""
+    basis: Any = None
+    problem: ControlProblem | None = None
+    multipliers: tuple = ()
+    costates: tuple = ()
+    hessian: Any = None
+    kappa: tuple = ()
+    hamiltonian: Any = None
+    accelerations: tuple = ()
     mass: Any = None
     algebraic: tuple = ()
     start_conditions: tuple = ()
@@ -114,7 +188,13 @@ class FirstOrderSystem:
         object.__setattr__(self, "fixed_end", tuple(self.fixed_end))
         object.__setattr__(self, "coordinates", tuple(self.coordinates))
         object.__setattr__(self, "controls", dict(self.controls))
-        object.__setattr__(self, "info", dict(self.info))
+        for name in ("multipliers", "costates", "kappa", "accelerations"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        stray = [s for s in self.multipliers + self.costates if s not in states]
+        if stray:
+            raise SymbolError(f"multipliers and costates must be states; these are not: {sorted(map(str, stray))}")
+        if self.problem is not None and not isinstance(self.problem, ControlProblem):
+            raise TypeError(f"problem must be a ControlProblem or None; got {type(self.problem).__name__}")
         conditions = tuple(sp.sympify(c) for c in self.start_conditions)
         stray = set().union(*[c.free_symbols for c in conditions]) - set(states) - set(self.parameters)
         if stray:
@@ -142,6 +222,21 @@ class FirstOrderSystem:
 
     def __len__(self) -> int:
         return self.size
+
+    @property
+    def n(self) -> int | None:
+        """The number n of coordinates of the basis (None without a basis)."""
+        return None if self.basis is None else self.basis.n
+
+    @property
+    def m(self) -> int | None:
+        """The number m of constraints of the basis (None without a basis)."""
+        return None if self.basis is None else self.basis.m
+
+    @property
+    def kind(self) -> str | None:
+        """``"kinematic"`` or ``"dynamic"`` for optimal-control systems, None otherwise."""
+        return None if self.problem is None else self.problem.kind
 
     def as_dict(self) -> dict:
         """{state: rhs} — convenient for comparing with printed equations."""
@@ -186,6 +281,11 @@ class FirstOrderSystem:
             controls={k: sp.sympify(v).subs(values) for k, v in self.controls.items()},
             cost=None if self.cost is None else sp.sympify(self.cost).subs(values),
             start_conditions=tuple(c.subs(values) for c in self.start_conditions),
+            hessian=None if self.hessian is None else self.hessian.subs(values),
+            kappa=tuple(sp.sympify(k).subs(values) for k in self.kappa),
+            hamiltonian=None if self.hamiltonian is None else sp.sympify(self.hamiltonian).subs(values),
+            problem=None if self.problem is None else replace(
+                self.problem, values={**self.problem.values, **values}),
         )
 
     def time_derivative(self, expr):
