@@ -48,13 +48,15 @@ def _vertical_disc_dynamic_by_hand() -> FirstOrderSystem:
 
 
 def _assert_good(sol: Solution, tol=1e-9):
-    assert sol.converged, sol.reason
+    assert sol.converged and sol.status == 0, sol.reason
+    assert all(c.ok for c in sol.checks) and len(sol.checks) >= 5
     worst = max(abs(v) for r in sol.boundary_residuals.values() for v in r.values())
     assert worst <= tol
-    assert sol.verification["max_terminal_mismatch"] <= 1e-6
-    assert sol.verification["max_deviation"] <= 1e-6
-    # The cost of the re-integration agrees with the solver's.
-    assert abs(sol.verification["cost"] - sol.cost) <= 1e-7 * (1 + abs(sol.cost))
+    assert "CVODES" in sol.verification["method"]
+    assert np.all(sol.verification["deviation"] <= sol.verification["deviation_limit"])
+    assert sol.verification["correction"] <= 1e-6
+    # The cost of the independent re-integration agrees with the solver's.
+    assert abs(sol.verification["cost"] - sol.cost) <= 1e-8 * (1 + abs(sol.cost))
 
 
 # --------------------------------------------------------------------------- Heisenberg: analytic optimum
@@ -175,7 +177,7 @@ def test_solution_api(heis_solution):
     r = np.hypot(v[3], v[4])
     assert abs(r - np.hypot(sol["u_2"][0], sol["u_3"][0])) < 1e-8
     assert set(sol.costates) == {sol.states[5]}
-    assert sol.info["starts"] >= 1 and sol.info["mesh_nodes"] == len(sol.t)
+    assert sol.info["seeds"] >= 1 and sol.info["mesh_nodes"] == len(sol.t)
     assert "method" in sol.info and sol.info["time"] > 0
 
 
@@ -193,7 +195,7 @@ def test_reuse_compiled(heis):
     ex, cp = heis
     s1 = solve(cp, ex.T, ex.start, ex.end, starts=1)
     s2 = solve(cp.system, ex.T, ex.start, ex.end, starts=1)
-    assert compile(cp.system).core is cp.core
+    assert compile(cp.system).model is cp.model
     assert s1.cost == pytest.approx(s2.cost, rel=1e-12)
 
 
@@ -229,9 +231,9 @@ def test_bad_boundary_values(heis):
         solve(cp, 1.0, dict(ex.start, u_2=0.0), ex.end)
     with pytest.raises(SymbolError, match="not states.*w"):
         solve(cp, 1.0, ex.start, dict(ex.end, w=1.0))
-    with pytest.raises(BHError, match="not finite"):
+    with pytest.raises(BHError, match="must be finite"):
         solve(cp, 1.0, ex.start, {x: 0, y: 0, z: float("nan")})
-    with pytest.raises(BHError, match="not finite"):
+    with pytest.raises(BHError, match="must be finite"):
         solve(cp, 1.0, {x: float("inf"), y: 0, z: 0}, ex.end)
 
 
@@ -281,17 +283,19 @@ def test_not_converged(heis):
 
 def test_verify_catches_a_wrong_solution(heis_solution):
     sol = copy.copy(heis_solution)
-    assert verify(sol)["ok"] and sol.converged
+    assert verify(sol).converged and sol.status == 0
     bad = copy.copy(heis_solution)
     bad.x = heis_solution.x.copy()
-    bad.x[3, len(bad.t) // 2] += 1e-3  # corrupt u_2 at one mesh point
+    bad.x[3, len(bad.t) // 2] += 1e-3  # corrupt u_2 at one mesh point: the interpolant is wrong there
+    bad.sol = bvp_module.result.dense(heis_solution._compiled, bad.t, bad.x)
     verify(bad)
-    assert not bad.converged and "deviates" in bad.reason
+    assert not bad.converged and bad.status == 3 and "deviation" in bad.reason and np.isnan(bad.cost)
     worse = copy.copy(heis_solution)
     worse.x = heis_solution.x.copy()
-    worse.x[5, 0] *= 1.01  # a wrong multiplier: the re-integration misses the end
+    worse.x[5] *= 1.01  # a wrong multiplier everywhere: the independent residual asks for a large correction
+    worse.sol = bvp_module.result.dense(heis_solution._compiled, worse.t, worse.x)
     verify(worse)
-    assert not worse.converged and "misses the end" in worse.reason
+    assert not worse.converged and "correction" in worse.reason
 
 
 # --------------------------------------------------------------------------- plotting
@@ -312,25 +316,34 @@ def test_plot(heis_solution):
     plt.close(fig)
 
 
-def test_finer_collocation_seeds_when_the_coarse_ones_fail(heis, monkeypatch):
-    """If Newton converges from no coarse collocation seed, a finer collocation seeds it again."""
+def test_finer_collocation_seed_when_a_coarse_one_fails(heis, monkeypatch):
+    """A collocation seed from which Newton fails escalates to its own 4× finer collocation."""
+    from bhutils.bvp import seeding
+
     ex, cp = heis
-    real = bvp_module._direct_seeds
+    real = seeding.collocation_seeds
     calls = []
 
-    def coarse_seeds_are_useless(cp_, T, start, end, nstarts, seed, fine, nodes, intervals, tol):
-        calls.append((intervals, tol))
-        seeds, note, start_map = real(cp_, T, start, end, nstarts, seed, fine, nodes, intervals, tol)
-        if len(calls) == 1:  # the coarse call: a seed from which Newton cannot converge
-            seeds = [np.full_like(seeds[0], 1e6)]
-        return seeds, note, start_map
+    def first_seed_is_useless(tp, count, **kw):
+        seeds, note = real(tp, count, **kw)
+        calls.append(kw["intervals"])
+        s0 = seeds[0]
+        finer = s0.refine
 
-    monkeypatch.setattr(bvp_module, "_direct_seeds", coarse_seeds_are_useless)
-    sol = solve(cp, 1.0, ex.start, ex.end)
-    assert [c[0] for c in calls] == [3, 12] and calls[1][1] <= 1e-8
+        def refine():
+            calls.append("refine")
+            return finer()
+
+        seeds[0] = seeding.Seed(label=s0.label, kind="collocation", t=s0.t, X=np.full_like(s0.X, 1e6),
+                                cost=s0.cost, index=0, refine=refine)
+        return seeds, note
+
+    monkeypatch.setattr(seeding, "collocation_seeds", first_seed_is_useless)
+    sol = solve(cp, 1.0, ex.start, ex.end, starts=1)
+    assert calls == [3, "refine"]
     assert sol.converged and abs(sol.cost - math.pi) <= 1e-9 * math.pi
-    assert "after those failed" in sol.info["seeding"]
-    assert [a["ok"] for a in sol.info["attempts"]] == [False, True]
+    assert sol.info["attempts"][0]["seed"] == "collocation 0 (4× finer)"
+    assert sol.info["attempts"][0]["escalations"]
 
 
 @pytest.mark.parametrize("name", ["heisenberg", "vertical_disc", "falling_disc"])

@@ -118,8 +118,8 @@ def test_solve_without_native_code_gives_the_same_extremal(cache, monkeypatch):
     monkeypatch.setenv("BHUTILS_NATIVE", "0")
     system = kinematic_optimal_control(ex.basis, ex.cost)  # a new system: its kernels are built afresh
     slow = solve(system, ex.T, ex.start, ex.end)
-    assert slow._compiled.core.points.backend == "casadi-vm"
-    assert slow._compiled.core.kernels(slow.info["segments"]).backend == "casadi-vm"
-    assert fast._compiled.core.points.backend == "native"
+    assert slow._compiled.model.points.backend == "casadi-vm"
+    assert slow._compiled.model.kernels(slow.info["segments"]).backend == "casadi-vm"
+    assert fast._compiled.model.points.backend == "native"
     assert slow.converged and abs(slow.cost - math.pi) <= 1e-9 * math.pi
     assert abs(slow.cost - fast.cost) <= 1e-12 * math.pi

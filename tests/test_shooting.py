@@ -37,8 +37,8 @@ def test_segments_integrate_like_solve_ivp(which, request):
     M, K, T = 4, 6, 0.4
     V = _nodes(cp, M)
     h = T / (M * K)
-    X, c, _ = cp.core.kernels(M).propagate(V, cp.p, h, K)
-    f = cp.core.points.ode_rhs(cp.p)
+    X, c, _ = cp.model.kernels(M).propagate(V, cp.p, h, K)
+    f = cp.model.points.ode_rhs(cp.p)
     for j in range(M):
         ref = solve_ivp(f, (0.0, K * h), np.append(V[:, j], 0.0), method="DOP853", rtol=1e-13, atol=1e-13)
         assert np.max(np.abs(X[:, j] - ref.y[:-1, -1]) / (1 + np.abs(ref.y[:-1, -1]))) < 1e-9
@@ -49,7 +49,7 @@ def test_segments_integrate_like_solve_ivp(which, request):
 def test_transition_matrix_is_the_derivative_of_the_discrete_map(which, request):
     cp = request.getfixturevalue(which)
     M, K, h = 3, 2, 0.05
-    kern = cp.core.kernels(M)
+    kern = cp.model.kernels(M)
     V = _nodes(cp, M, seed=2)
     X, _, P = kern.propagate(V, cp.p, h, K, jac=True)
     X0, _, _ = kern.propagate(V, cp.p, h, K)
@@ -69,10 +69,10 @@ def test_transition_matrix_is_the_derivative_of_the_discrete_map(which, request)
 def test_pointwise_maps_any_number_of_points(disc, k):
     rng = np.random.default_rng(k)
     X = 0.5 + 0.2 * rng.standard_normal((disc.n, k))
-    f, J = disc.core.points.pointwise("fj", X, disc.p)
+    f, J = disc.model.points.pointwise("fj", X, disc.p)
     assert f.shape == (disc.n, k) and J.shape == (disc.n, disc.n * k)
     for i in sorted({0, k // 2, k - 1}):
-        fi, Ji = disc.core.FJ(X[:, i], disc.p)
+        fi, Ji = disc.model.FJ(X[:, i], disc.p)
         assert np.allclose(f[:, i], np.array(fi).ravel(), rtol=1e-14, atol=1e-14)
         assert np.allclose(J[:, i * disc.n : (i + 1) * disc.n], np.array(Ji), rtol=1e-14, atol=1e-14)
 
@@ -91,10 +91,10 @@ def _random_problem(n, M, nS, seed):
 def test_condensed_step_equals_the_full_newton_step(seed):
     n, M, nS = 6, 9, 3
     Jseg, r, V, S, E = _random_problem(n, M, nS, seed)
-    factor = bvp._Condensed(Jseg, n, M, S, E)
+    factor = bvp.newton.Condensed(Jseg, n, M, S, E)
     assert factor.ok
     delta, rank, unexplained = factor.step(r, V)
-    J = bvp._assemble_jacobian(Jseg, n, M, S, E)
+    J = bvp.newton.assemble_jacobian(Jseg, n, M, S, E)
     full = np.linalg.solve(J, -r)
     assert rank == n * M
     assert np.max(np.abs(delta - full)) < 1e-9 * (1 + np.max(np.abs(full)))
@@ -114,13 +114,13 @@ def test_condensed_step_on_a_singular_family_stays_bounded():
     idx = {s: i for i, s in enumerate(S_.states)}
     Si = np.array([idx[s] for s in S_.fixed_start])
     Ei = np.array([idx[s] for s in S_.fixed_end])
-    kern, h = cp.core.kernels(M), E.T / (M * K)
+    kern, h = cp.model.kernels(M), E.T / (M * K)
     e_val = np.array([E.end[s] for s in S_.fixed_end])
     s_val = np.zeros(len(Si))
 
     def linearise(W):
         xe, _, Jseg = kern.propagate(W, cp.p, h, K, jac=True)
-        return bvp._residual(W, xe, Si, s_val, Ei, e_val), bvp._Condensed(Jseg, cp.n, M, Si, Ei)
+        return bvp.newton.residual(W, xe, Si, s_val, Ei, e_val), bvp.newton.Condensed(Jseg, cp.n, M, Si, Ei)
 
     # At the extremal itself H is singular (the family's tangent) and the step stays at round-off.
     r, factor = linearise(V)
@@ -133,7 +133,7 @@ def test_condensed_step_on_a_singular_family_stays_bounded():
     delta, _, _ = factor.step(r, W)
     assert np.max(np.abs(delta)) < 1e-2
     W2 = W + delta.reshape(cp.n, M, order="F")
-    r2 = bvp._residual(W2, kern.propagate(W2, cp.p, h, K)[0], Si, s_val, Ei, e_val)
+    r2 = bvp.newton.residual(W2, kern.propagate(W2, cp.p, h, K)[0], Si, s_val, Ei, e_val)
     assert np.max(np.abs(r2)) < 1e-3 * np.max(np.abs(r))
 
 
@@ -141,8 +141,8 @@ def test_unstable_products_fall_back_to_the_full_system():
     n, M = 4, 40
     Jseg = np.tile(4.0 * np.eye(n), (1, M))  # growth 4^39 over the horizon
     S, E = np.array([0, 1]), np.array([2, 3])
-    factor = bvp._Condensed(Jseg, n, M, S, E)
+    factor = bvp.newton.Condensed(Jseg, n, M, S, E)
     assert not factor.ok
     r = np.ones(len(S) + n * (M - 1) + len(E))
-    delta, rank, unexplained, J, f = bvp._step(Jseg, r, np.zeros((n, M)), n, M, S, E)
+    delta, rank, unexplained, J, f = bvp.newton.step(Jseg, r, np.zeros((n, M)), n, M, S, E)
     assert f is None and J is not None and delta.shape == (n * M,)

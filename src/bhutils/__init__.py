@@ -20,7 +20,7 @@ from .casadi_bridge import casadi_available, to_casadi
 from .optimal import dynamic_cost, dynamic_optimal_control, kinematic_cost, kinematic_optimal_control
 from .direct import DirectProblem, direct_converged_cost, direct_problem, solve_direct
 from .solution import Solution
-from .bvp import DEFAULT_STARTS, VERIFY_TOL, CompiledProblem, build_solution, solve, verify
+from .bvp import DEFAULT_STARTS, STATUS, VERIFY_TOL, CompiledProblem, SolutionWarning, SolveOptions, build_solution, solve, verify
 from .bvp import compile as compile_problem
 from .plotting import plot_solution
 from .errors import BHError, ConvergenceError, CostError, ShapeError, SingularError, SymbolError
@@ -60,6 +60,9 @@ __all__ = [
     "verify",
     "build_solution",
     "CompiledProblem",
+    "SolveOptions",
+    "SolutionWarning",
+    "STATUS",
     "Solution",
     "plot_solution",
     "DEFAULT_STARTS",

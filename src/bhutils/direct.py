@@ -56,9 +56,10 @@ import sympy as sp
 
 from .basis import QuasiBasis
 from .casadi_bridge import to_casadi
-from .errors import BHError, ConvergenceError, CostError, ShapeError, SymbolError, check_horizon
-from .solution import Solution
-from .system import FirstOrderSystem, symbol_name
+from .errors import BHError, ConvergenceError, CostError, ShapeError, SymbolError
+from .solution import Check, Solution, finalize
+from .system import FirstOrderSystem
+from .validation import check_horizon, symbol_name
 
 __all__ = [
     "DirectProblem",
@@ -271,6 +272,7 @@ def _with_fixed_values(prob: DirectProblem, fixed: Mapping) -> DirectProblem:
     return replace(prob, parameters=rest, cost=sp.sympify(prob.cost).subs(fixed), _build=build_fixed)
 
 
+_CACHE_LOCK = __import__("threading").Lock()
 #: Built NLPs per problem (the NLP does not depend on the endpoints, which are bounds).
 _NLP_CACHE: "weakref.WeakKeyDictionary[DirectProblem, dict]" = weakref.WeakKeyDictionary()
 #: DirectProblem per input object (id → (weak reference, cost, lagrangian, kind, problem)).
@@ -444,12 +446,21 @@ def _parameter_values(prob: DirectProblem, given) -> dict:
     return {s: float(by_name[symbol_name(s)]) for s in prob.parameters}
 
 
+#: IPOPT return statuses that mean the user interrupted the solve (Ctrl-C).
+_INTERRUPTED = ("User_Requested_Stop", "NonIpopt_Exception_Thrown")
+
+
 class _Transcription:
     """The NLP for one problem, horizon and grid; solvable from several guesses."""
 
     def __init__(self, prob, values, T, x0, xT, N, degree, tol, max_iter, bounds, ipopt_options):
+        import threading
+
         import casadi as ca
 
+        # Held for a whole multistart (end points, guesses, solves, packaging): the NLP object and the
+        # end-point bounds are shared state.
+        self.lock = threading.RLock()
         self.prob, self.T, self.N, self.d, self.tol = prob, float(T), int(N), int(degree), float(tol)
         self.x0, self.xT = x0, xT
         nx, nw, d = prob.n_states, prob.n_controls, self.d
@@ -561,14 +572,24 @@ class _Transcription:
         return self.guess_from(xfun)
 
     # solve ---------------------------------------------------------------
-    def solve(self, v0):
+    def solve(self, v0, lbx=None, ubx=None):
+        """One IPOPT solve from v0 (bounds default to the current end points): (result, stats, seconds).
+
+        Calls are serialised per transcription: an IPOPT instance is not safe to
+        call from two threads at once.  A Ctrl-C that IPOPT caught is raised again
+        here as KeyboardInterrupt instead of being reported as a failed start.
+        """
         t0 = time.perf_counter()
-        res = self.solver(x0=v0, lbx=self.lbx, ubx=self.ubx, lbg=0.0, ubg=0.0)
+        with self.lock:
+            res = self.solver(x0=v0, lbx=self.lbx if lbx is None else lbx, ubx=self.ubx if ubx is None else ubx,
+                              lbg=0.0, ubg=0.0)
+            st = dict(self.solver.stats())
         elapsed = time.perf_counter() - t0
-        st = self.solver.stats()
+        if st.get("return_status") in _INTERRUPTED or st.get("unified_return_status") == "SOLVER_RET_USER_INTERRUPT":
+            raise KeyboardInterrupt("interrupted during IPOPT")
         return res, st, elapsed
 
-    def package(self, res, st, elapsed, extra_info, start, end, system, details=True):
+    def package(self, res, st, elapsed, extra_info, start, end, system, details=True, verify_tol=1e-3):
         nx, nw, N, d = self.nx, self.nw, self.N, self.d
         nXb, nXc, _ = self.sizes
         K = N * d
@@ -612,16 +633,68 @@ class _Transcription:
         info.update(extra_info)
         sol = Solution(
             t=t, x=x, states=tuple(self.prob.states), sol=mesh.eval_states, controls=controls,
-            cost=float(res["f"]), converged=success, reason="" if success else f"IPOPT: {info['status']}",
-            costates=cost_dict, message=str(info["status"]), info=info, system=system, T=self.T,
+            attempt_cost=float(res["f"]), reason="" if success else f"IPOPT: {info['status']}",
+            costates=cost_dict, info=info, system=system, T=self.T,
             start=dict(zip(self.prob.states, map(float, self.x0))), end=dict(zip(self.prob.states, map(float, self.xT))),
             parameters=dict(self.values), tol=self.tol, solver_success=success,
         )
-        sol.boundary_residuals = {
-            s: {"start": float(x[i, 0] - self.x0[i]), "end": float(x[i, -1] - self.xT[i])}
-            for i, s in enumerate(self.prob.states)
-        }
-        return sol
+        worst = 0.0
+        for i, s_ in enumerate(self.prob.states):
+            sol.boundary_residuals[s_] = {"start": float(x[i, 0] - self.x0[i]), "end": float(x[i, -1] - self.xT[i])}
+            worst = max(worst, *map(abs, sol.boundary_residuals[s_].values()))
+        checks = [Check("boundary residual", worst, max(self.tol, 1e-9), 2)]
+        if details and success:
+            checks += self.verify(Xb, Xc, W, float(res["f"]), sol, verify_tol)
+        elif not details:
+            sol.verification["method"] = "not verified (a seed for the indirect solver)"
+        return finalize(sol, checks, solver_message=f"IPOPT: {info['status']}")
+
+    def verify(self, Xb, Xc, W, cost, sol, verify_tol):
+        """Independent check: each interval's controls (their LG interpolant) applied to the dynamics by CVODES.
+
+        From every interval's left state the dynamics ẋ = f(x, w(t)), with w the
+        collocation's control polynomial, are integrated by CVODES (Adams,
+        rtol 1e-11) to the interval's LG points and its end; the relative
+        deviation from the collocation states and the re-integrated cost must
+        be within ``verify_tol``.  Returns the checks; details go to
+        ``sol.verification``.
+        """
+        import casadi as ca
+
+        nx, nw, N, d = self.nx, self.nw, self.N, self.d
+        if getattr(self, "_verifier", None) is None:
+            x = ca.SX.sym("x", nx + 1)
+            tau = ca.SX.sym("tau")
+            Wc = ca.SX.sym("W", nw, d)
+            lag = [1.0] * d
+            for r in range(d):
+                for j in range(d):
+                    if j != r:
+                        lag[r] = lag[r] * (tau - self.tau[j]) / (self.tau[r] - self.tau[j])
+            w = sum(Wc[:, r] * lag[r] for r in range(d))
+            ode = self.h * ca.vertcat(self.f(x[:nx], w), self.L(x[:nx], w))
+            grid = [float(v) for v in self.tau] + [1.0]
+            F = ca.integrator("bh_dverify", "cvodes", {"x": x, "t": tau, "p": ca.vec(Wc), "ode": ode}, 0.0, grid,
+                              {"abstol": 1e-12, "reltol": 1e-11, "linear_multistep_method": "adams",
+                               "nonlinear_solver_iteration": "functional", "max_num_steps": 200000})
+            self._verifier = F.map(N, "serial")
+        X0 = np.vstack([Xb[:, :N], np.zeros((1, N))])
+        P = np.stack([W[:, k * d:(k + 1) * d].ravel(order="F") for k in range(N)], axis=1)
+        t0 = time.perf_counter()
+        try:
+            Y = np.array(self._verifier(x0=X0, p=P)["xf"]).reshape(nx + 1, N, d + 1)
+        except RuntimeError as exc:
+            sol.verification = {"method": "CVODES per interval", "message": str(exc).splitlines()[-1]}
+            return [Check("independent re-integration", float("inf"), 0.0, 3, "CVODES failed")]
+        ref = np.concatenate([Xc.reshape(nx, N, d), Xb[:, 1:, None]], axis=2)
+        dev = float(np.max(np.abs(Y[:nx] - ref) / (1.0 + np.abs(ref))))
+        c_ind = float(np.sum(Y[nx, :, -1]))
+        sol.verification = {"method": f"CVODES (Adams, rtol 1e-11) over each of the {N} intervals with the "
+                                      "collocation's control polynomials", "max_deviation": dev, "cost": c_ind,
+                            "tolerance": verify_tol, "time": time.perf_counter() - t0}
+        return [Check("re-integration deviation", dev, verify_tol, 3, "refine the grid (intervals=)"),
+                Check("re-integrated cost", abs(c_ind - cost) / (1.0 + abs(cost)), verify_tol, 3,
+                      "refine the grid (intervals=)")]
 
     def _mu_estimate(self, Xc, W, p):
         B = self.prob.basis
@@ -717,6 +790,8 @@ def solve_direct(
     ipopt_options: Mapping | None = None,
     raise_on_failure: bool = True,
     details: bool = True,
+    progress: Callable | None = None,
+    verify_tol: float = 1e-3,
 ) -> "Solution":
     """Solve the original optimal-control problem by LG direct collocation and IPOPT.
 
@@ -740,8 +815,9 @@ def solve_direct(
         Number N of uniform intervals.
     tol : float
         IPOPT's tolerance.
-    guess : callable, optional
-        t ↦ states (array of shape (n_states,) or (n_states, len(t)); extra rows are
+    guess : callable, Solution, or a list of them, optional
+        A list gives one guess per start (``starts`` is raised to its length).
+        Each is t ↦ states (array of shape (n_states,) or (n_states, len(t)); extra rows are
         ignored, so an indirect solution's interpolant (q first, then u, …) can be
         passed).  Controls are fitted by least squares to ẋ = f(x, w).
     starts : int
@@ -760,8 +836,17 @@ def solve_direct(
         when no start converges; otherwise return it with ``converged=False``.
     details : bool
         False skips the controls, costates and multiplier estimates (``controls``
-        and ``costates`` are then empty): the states and cost are all a guess for
-        the indirect solver needs.
+        and ``costates`` are then empty) and the verification: the states and
+        cost are all a guess for the indirect solver needs.
+    progress : callable, optional
+        Called after each start as ``progress(i, starts, cost or None, message)``.
+    verify_tol : float
+        Limit of the independent verification: each interval's control polynomial,
+        applied to the dynamics by CVODES, must reproduce the collocation states and
+        the cost to this relative accuracy.  A collocation is an approximation of the
+        order of its grid (LG3 on 12 intervals reproduces the paper's examples to
+        10⁻⁶–3·10⁻⁴), so the default 1e-3 accepts the usual grids; pass a smaller
+        value with a fine grid to certify more.
 
     Returns
     -------
@@ -792,53 +877,104 @@ def solve_direct(
         raise ValueError(f"starts must be a positive int; got {starts!r}")
     prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, cost, lagrangian, kind)
     t_build = time.perf_counter()
-    key = (tuple(sorted((symbol_name(k), v) for k, v in values.items())), Tf, int(intervals), int(degree), float(tol),
-           int(max_iter), repr(sorted((str(k), tuple(v)) for k, v in dict(bounds or {}).items())),
-           repr(sorted(dict(ipopt_options or {}).items())))
-    cache = _NLP_CACHE.setdefault(prob, {})
-    tr = cache.get(key)
-    if tr is None:
-        tr = _Transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, bounds, ipopt_options)
-        if len(cache) >= 8:
-            cache.pop(next(iter(cache)))
-        cache[key] = tr
-    else:
-        tr.set_endpoints(x0, xT)
+    tr = _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, bounds, ipopt_options)
     build_time = time.perf_counter() - t_build
-    rng = np.random.default_rng(seed)
-    attempts = []
-    for i in range(starts):
-        if i == 0 and guess is not None:
-            v0 = tr.guess_from(guess)
-        elif i == 0:
-            v0 = tr.default_guess(rng, perturbation, 1)
-        else:
-            v0 = tr.default_guess(rng, 0.5, 2)
-        res, st, el = tr.solve(v0)
-        attempts.append((res, st, el))
+    with tr.lock:
+        tr.set_endpoints(x0, xT)
+        attempts = _run_starts(tr, starts, guess, seed, perturbation, progress)
+        return _collect(tr, attempts, problem, start, end, details, starts, build_time, raise_on_failure,
+                        intervals, degree, verify_tol)
+
+
+def _collect(tr, attempts, problem, start, end, details, starts, build_time, raise_on_failure, intervals, degree,
+             verify_tol):
+    """Package the best start (and the other distinct minima) of a multistart."""
     costs = [float(r["f"]) if s.get("success", False) else None for r, s, _ in attempts]
     ok = [i for i, c in enumerate(costs) if c is not None]
-    best = min(ok, key=lambda i: costs[i]) if ok else min(range(starts), key=lambda i: float(attempts[i][0]["f"]))
+    best = min(ok, key=lambda i: costs[i]) if ok else min(range(len(attempts)), key=lambda i: float(attempts[i][0]["f"]))
     system = problem if isinstance(problem, FirstOrderSystem) else None
     extra = {"start_costs": costs, "best_start": best, "starts": starts, "build_time": build_time,
              "total_time": build_time + sum(a[2] for a in attempts)}
     res, st, el = attempts[best]
-    sol = tr.package(res, st, el, extra, start, end, system, details)
+    sol = tr.package(res, st, el, extra, start, end, system, details, verify_tol)
     order = sorted(ok, key=lambda i: costs[i])
     extremals = []
     for i in order:
         if any(abs(costs[i] - e["cost"]) <= 1e-7 * max(1.0, abs(e["cost"])) for e in extremals):
             continue
-        s_i = sol if i == best else tr.package(*attempts[i], dict(extra, best_start=i), start, end, system, details)
+        s_i = sol if i == best else tr.package(*attempts[i], dict(extra, best_start=i), start, end, system, details,
+                                               verify_tol)
         extremals.append({"cost": costs[i], "start": i, "solution": s_i})
     sol.extremals = extremals
     if not sol.converged and raise_on_failure:
-        raise ConvergenceError(
-            f"IPOPT did not converge from any of {starts} start(s) (status {sol.info['status']!r}, "
-            f"N = {intervals}, degree = {degree})",
-            solution=sol,
-        )
+        if not sol.solver_success:
+            why = (f"IPOPT did not converge from any of {starts} start(s) (status {sol.info['status']!r}, "
+                   f"N = {intervals}, degree = {degree}); pass starts= a larger number or a guess")
+        else:
+            why = (f"the direct solution failed its verification ({sol.reason}); refine the grid "
+                   f"(intervals > {intervals}) or raise verify_tol")
+        raise ConvergenceError(why, solution=sol)
     return sol
+
+
+def _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, bounds, ipopt_options):
+    """The cached NLP of (problem, parameter values, T, grid, options), its end points set to (x0, xT)."""
+    key = (tuple(sorted((symbol_name(k), v) for k, v in values.items())), Tf, int(intervals), int(degree),
+           float(tol), int(max_iter), repr(sorted((str(k), tuple(v)) for k, v in dict(bounds or {}).items())),
+           repr(sorted(dict(ipopt_options or {}).items())))
+    with _CACHE_LOCK:
+        cache = _NLP_CACHE.setdefault(prob, {})
+        tr = cache.get(key)
+        if tr is None:
+            tr = _Transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, bounds, ipopt_options)
+            if len(cache) >= 8:
+                cache.pop(next(iter(cache)))
+            cache[key] = tr
+    return tr
+
+
+def _run_starts(tr, starts: int, guess, seed: int, perturbation: float, progress=None) -> list:
+    """IPOPT from ``starts`` guesses: (result, stats, seconds) per start.
+
+    Start i's guess depends only on ``seed`` and i (never on ``starts``), so
+    the starts of k are the first k of those of k + 1.
+    """
+    attempts = []
+    guesses = list(guess) if isinstance(guess, list) else ([] if guess is None else [guess])
+    for i in range(max(starts, len(guesses))):
+        if i < len(guesses):
+            v0 = tr.guess_from(guesses[i])
+        else:
+            rng = np.random.default_rng([seed, i])
+            v0 = tr.default_guess(rng, perturbation, 1) if i == 0 else tr.default_guess(rng, 0.5, 2)
+        attempts.append(tr.solve(v0))
+        if progress is not None:
+            res, st, _ = attempts[-1]
+            progress(i, starts, float(res["f"]) if st.get("success", False) else None, st.get("return_status", ""))
+    return attempts
+
+
+def collocation_starts(problem, T, start, end, *, parameters=None, intervals: int = 3, tol: float = 1e-2,
+                       starts: int = 1, seed: int = 0, guess=None, degree: int = 3, max_iter: int = 3000) -> list:
+    """One lightweight Solution per start of a collocation multistart (None where IPOPT failed).
+
+    The seeding stage of the indirect solver uses this: it wants every start's
+    local minimum, not only the distinct ones.  The Solutions carry states,
+    ``sol`` and ``attempt_cost`` (the NLP's cost) only; they are not verified.
+    """
+    prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, None, None, None)
+    tr = _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, None, None)
+    out = []
+    with tr.lock:
+        tr.set_endpoints(x0, xT)
+        for res, st, el in _run_starts(tr, starts, guess, seed, 0.1):
+            if not st.get("success", False):
+                out.append(None)
+                continue
+            sol = tr.package(res, st, el, {}, start, end, None, details=False)
+            sol.attempt_cost = float(res["f"])
+            out.append(sol)
+    return out
 
 
 def direct_converged_cost(
@@ -867,18 +1003,28 @@ def direct_converged_cost(
     kwargs = dict(kwargs)
     prob = direct_problem(problem, cost=kwargs.pop("cost", None), lagrangian=kwargs.pop("lagrangian", None),
                           kind=kwargs.pop("kind", None))
+    raise_on_failure = kwargs.pop("raise_on_failure", True)
     while True:
-        sol = solve_direct(prob, T, start, end, intervals=N, **kwargs)
-        history.append((N, sol.cost))
+        # Coarse grids may fail the verification (it measures their discretisation error); only IPOPT's
+        # failure stops the doubling, and the solution returned must be verified.
+        sol = solve_direct(prob, T, start, end, intervals=N, raise_on_failure=False, **kwargs)
+        if not sol.solver_success:
+            if raise_on_failure:
+                raise ConvergenceError(f"IPOPT failed at N = {N} ({sol.reason}); history {history}", solution=sol)
+            return sol
+        history.append((N, sol.attempt_cost))
         if prev is not None:
-            change = abs(sol.cost - prev.cost) / max(abs(sol.cost), 1e-300)
-            if change < rel_tol:
+            change = abs(sol.attempt_cost - prev.attempt_cost) / max(abs(sol.attempt_cost), 1e-300)
+            if change < rel_tol and sol.converged:
                 sol.info.update(history=history, cost_change=change)
                 return sol
         if 2 * N > max_intervals:
             sol.info.update(history=history)
+            if not raise_on_failure:
+                return sol
             raise ConvergenceError(
-                f"the direct cost did not settle to {rel_tol:g} by N = {N}: history {history}", solution=sol
+                f"the direct cost did not settle to {rel_tol:g} (or the solution was not verified: "
+                f"{sol.reason or 'verified'}) by N = {N}: history {history}; raise max_intervals", solution=sol
             )
         prev = sol
         kwargs["guess"] = sol

@@ -7,8 +7,6 @@ unknown symbol or an unconverged boundary-value problem.
 
 from __future__ import annotations
 
-import math
-
 __all__ = [
     "BHError",
     "ShapeError",
@@ -16,7 +14,6 @@ __all__ = [
     "SingularError",
     "CostError",
     "ConvergenceError",
-    "check_horizon",
 ]
 
 
@@ -46,16 +43,3 @@ class ConvergenceError(BHError):
     def __init__(self, message: str, solution=None):
         super().__init__(message)
         self.solution = solution
-
-
-def check_horizon(T) -> float:
-    """The horizon T of a two-point problem as a float; :class:`BHError` unless a positive finite number."""
-    try:
-        Tf = float(T)
-    except (TypeError, ValueError):
-        raise BHError(f"T must be a number; got {T!r}") from None
-    if not math.isfinite(Tf):
-        raise BHError(f"T must be finite; got {T}")
-    if Tf <= 0:
-        raise BHError(f"T must be positive; got {T}")
-    return Tf

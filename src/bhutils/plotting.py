@@ -39,13 +39,13 @@ def plot_solution(solution, ax=None, *, states=None, controls=True, path=True, d
     """
     import matplotlib.pyplot as plt
 
-    syms = list(solution.states) if states is None else [solution.states[solution._index(s)] for s in states]
+    syms = list(solution.states) if states is None else [solution.states[solution.index(s)] for s in states]
     T = float(solution.T if np.isfinite(solution.T) else solution.t[-1])
     tt = np.linspace(0.0, T, dense)
     X = solution.sol(tt) if solution.sol is not None else None
 
     def values(sym):
-        i = solution._index(sym)
+        i = solution.index(sym)
         if X is not None:
             return tt, X[i]
         return solution.t, solution.x[i]
@@ -89,7 +89,7 @@ def plot_solution(solution, ax=None, *, states=None, controls=True, path=True, d
         k += 1
     if has_path:
         a = fig.add_subplot(grid[nrows - 1, :])
-        xi, yi = solution._index("x"), solution._index("y")
+        xi, yi = solution.index("x"), solution.index("y")
         px = X[xi] if X is not None else solution.x[xi]
         py = X[yi] if X is not None else solution.x[yi]
         a.plot(px, py, color="k", lw=1.2)

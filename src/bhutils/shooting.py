@@ -65,7 +65,7 @@ def _stages(A, fn, x, p, h, n, Phi=None):
 
 
 class SegmentKernels:
-    """One RK8 step of every one of ``M`` shooting segments of a system (a ``bvp._Core``).
+    """One RK8 step of every one of ``M`` shooting segments of a system (a :class:`bhutils.bvp.model.Model`).
 
     ``step`` and ``stepjac`` advance all segments by one step, without and with
     the transition matrix; ``backend`` is "native" or "casadi-vm".
@@ -131,7 +131,7 @@ class SegmentKernels:
 
 
 class PointKernels:
-    """Point-wise functions of a system (a ``bvp._Core``): [f; C] at one state, and chunked maps.
+    """Point-wise functions of a system (a :class:`bhutils.bvp.model.Model`): [f; C] at one state, and chunked maps.
 
     :meth:`ode_rhs` is the right-hand side with the cost integrand appended,
     bound for the verification's ``solve_ivp``; :meth:`pointwise` evaluates f with ∂f/∂x,

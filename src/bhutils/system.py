@@ -17,8 +17,13 @@ import numpy as np
 import sympy as sp
 
 from .errors import ShapeError, SymbolError
+from .validation import symbol_name
 
 __all__ = ["FirstOrderSystem", "ControlProblem", "NumericSystem", "MassMatrixNumericSystem", "symbol_name"]
+
+#: The kinds of optimal-control problem a system can be derived from (paper §4 and §5).
+PROBLEM_KINDS = ("kinematic", "dynamic")
+
 
 #: The kinds of optimal-control problem a system can be derived from (paper §4 and §5).
 PROBLEM_KINDS = ("kinematic", "dynamic")

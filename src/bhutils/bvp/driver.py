@@ -1,0 +1,123 @@
+"""The driver: :func:`solve`, a short loop over the stages."""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+from ..errors import BHError, ConvergenceError
+from ..solution import FLAGS, Solution
+from .diagnosis import explain, precheck
+from .model import TwoPoint, compile
+from .options import SolveOptions
+from .scipy_path import solve_scipy
+from .search import Search, plan
+
+__all__ = ["solve", "SolutionWarning"]
+
+#: Options that only the indirect method uses (refused with method="direct").
+_INDIRECT_ONLY = ("segments", "steps", "max_segments", "max_nodes", "max_iter", "seeding", "collocation_intervals",
+                  "collocation_tol", "on_singular", "amplitude", "nodes")
+
+
+class SolutionWarning(UserWarning):
+    """A converged solution whose flags limit what it proves (see ``Solution.flags``)."""
+
+
+def solve(problem, T, start, end, guess=None, *, method: str = "indirect", starts: int | None = None,
+          parameters=None, options: SolveOptions | None = None, **kwargs) -> Solution:
+    """Solve the two-point boundary-value problem of an optimal-control system.
+
+    Parameters
+    ----------
+    problem : FirstOrderSystem, CompiledProblem, or object with ``.system``
+        Necessary conditions from Theorem 1 (:func:`~bhutils.kinematic_optimal_control`),
+        Theorem 2 (:func:`~bhutils.dynamic_optimal_control`) or a classical form.
+    T : float
+        Horizon (a positive real number).
+    start, end : dict
+        {state symbol or name: number} covering exactly ``fixed_start`` / ``fixed_end``.
+    guess : None, Solution (of any method), callable t ↦ states, array (rows, k) on an even
+        grid, (t, x), or dict {state: values}
+        Rows may be every state, or only the coordinates (the rest are recovered).
+    method : "indirect" | "direct" | "solve_bvp"
+    starts : int
+        Number of seeds (default :data:`~bhutils.bvp.options.DEFAULT_STARTS`; 1 with a guess).
+    parameters : dict
+        Numbers for ``problem.parameters``.
+    options : SolveOptions, optional
+        All options at once; keyword arguments override its fields.
+    **kwargs
+        Any field of :class:`~bhutils.bvp.options.SolveOptions` (``tol``, ``segments``,
+        ``seed``, ``raise_on_failure``, ``progress``, ...).
+
+    Returns
+    -------
+    Solution
+        ``converged`` is True only for a verified extremal: the cheapest one found.
+
+    Raises
+    ------
+    ConvergenceError
+        No extremal was verified (unless ``raise_on_failure=False``); the message names
+        the likely cause and the next step, ``exc.solution`` holds the best attempt.
+    SingularError
+        Ψ is singular at an end point, or the multipliers cannot be determined.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> from bhutils import QuasiBasis, kinematic_optimal_control, solve
+    >>> x, y, z = sp.symbols("x y z")
+    >>> B = QuasiBasis([x, y, z], [[y, -x, -1], [1, 0, 0], [0, 1, 0]], 1)
+    >>> S = kinematic_optimal_control(B, (B.u[1]**2 + B.u[2]**2) / 2)
+    >>> sol = solve(S, 1.0, {x: 0, y: 0, z: 0}, {x: 0, y: 0, z: 1})
+    >>> sol.converged, round(sol.cost, 9)   # π|a|/T
+    (True, 3.141592654)
+    """
+    t_begin = time.perf_counter()
+    opts = SolveOptions.from_call(options, method=method, starts=starts, **kwargs)
+    cp = compile(problem, parameters)
+    tp = TwoPoint.build(cp, T, start, end)
+    precheck(tp)
+    if opts.method == "direct":
+        sol = _solve_direct(tp, guess, opts)
+    elif opts.method == "solve_bvp":
+        sol = solve_scipy(tp, guess, opts)
+    else:
+        seeds, note = plan(tp, guess, opts)
+        search = Search(tp, opts)
+        for seed, use_continuation in seeds:
+            search.run(seed, use_continuation)
+        sol = search.result()
+        sol.info["seeding"] = note
+        if not sol.converged:
+            sol.reason = explain(tp, search)
+    sol.info["time"] = time.perf_counter() - t_begin
+    sol.info["options"] = opts.given()
+    if not sol.converged and opts.raise_on_failure:
+        raise ConvergenceError(f"the two-point problem was not solved: {sol.reason}", solution=sol)
+    serious = [f for f in sol.flags if f in ("costlier-than-seed", "possibly-abnormal")]
+    if sol.converged and serious:
+        warnings.warn("; ".join(f"{f}: {FLAGS[f]}" for f in serious), SolutionWarning, stacklevel=2)
+    return sol
+
+
+def _solve_direct(tp, guess, opts) -> Solution:
+    """``method="direct"``: every option is forwarded to :func:`bhutils.direct.solve_direct` or refused."""
+    from .. import direct
+
+    given = opts.given()
+    refused = sorted(k for k in given if k in _INDIRECT_ONLY)
+    if refused:
+        raise BHError(f"the options {refused} apply to method='indirect' only; "
+                      "method='direct' takes starts, seed, tol, intervals, raise_on_failure and progress")
+    kw = dict(parameters=tp.cp.parameters, starts=opts.starts or 1, seed=opts.seed, raise_on_failure=False,
+              progress=opts.report)
+    if "tol" in given:
+        kw["tol"] = opts.tol
+    if opts.intervals is not None:
+        kw["intervals"] = opts.intervals
+    if "verify_tol" in given:
+        kw["verify_tol"] = opts.verify_tol
+    return direct.solve_direct(tp.system, tp.T, tp.start, tp.end, guess=guess, **kw)

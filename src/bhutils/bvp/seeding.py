@@ -1,0 +1,348 @@
+"""Stage 4 — seeding: where Newton starts from.
+
+A :class:`Seed` is a guess of every state on a time grid, with its provenance.
+Seeds come, in a fixed order, from
+
+* **collocation** (the default): the original optimal-control problem (not the
+  necessary conditions) transcribed by Legendre–Gauss collocation
+  (:mod:`bhutils.direct`) on a coarse grid and solved by IPOPT from ``starts``
+  diverse guesses.  A direct method descends the cost, so it lands near a
+  minimum rather than near any extremal.  Each start that converges is one
+  seed, and it carries its own escalation: a finer, tighter collocation
+  warm-started from it.
+* **random** smooth paths: the coordinates blend from start to end plus a
+  random smooth perturbation (deterministic given ``seed``), used when the
+  problem cannot be transcribed or collocation is switched off.
+* **the user's guess**: a Solution of any method, a callable t ↦ states, an
+  array on an even grid, a (t, x) pair, or a dict {state: values}; it may hold
+  every state or only some (e.g. only the coordinates).
+
+In every case the states a seed lacks are recovered layer by layer by
+pointwise least squares on the equations themselves (:func:`recover`): a
+state whose equation involves unknown states fixes them from its
+finite-difference derivative (q̇ = Φu gives u; u̇ = a gives a; eq. 9 or 13
+gives the multipliers μ).
+
+Seed i depends only on ``seed`` and i, never on how many seeds are drawn, so
+the seeds of ``starts=k`` are the first k of those of ``starts=k+1``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from ..errors import BHError, ShapeError
+from ..solution import Solution
+from ..validation import guess_array, symbol_name
+
+__all__ = ["Seed", "recover", "from_guess", "random_seed", "collocation_seeds", "derivative"]
+
+
+@dataclass
+class Seed:
+    """A guess of every state on the grid ``t`` (n × len(t)), and where it came from.
+
+    ``cost`` is the seed method's own value of the cost (the collocation NLP's),
+    ``refine`` a callable giving a better seed of the same origin (or None).
+    """
+
+    label: str
+    kind: str
+    t: np.ndarray
+    X: np.ndarray
+    cost: float | None = None
+    index: int = 0
+    refine: Callable | None = None
+
+    def nodes(self, tp, M: int) -> np.ndarray:
+        """The guess at the M shooting nodes jT/M (j < M)."""
+        tn = np.linspace(0.0, tp.T, M + 1)[:-1]
+        return resample(self.t, self.X, tn)
+
+
+def resample(tg, X, t):
+    return np.array([np.interp(t, tg, row) for row in X])
+
+
+def derivative(Y: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """dY/dt along axis 1, second order (central inside, one-sided at the ends), as ``np.gradient``."""
+    h = np.diff(t)
+    if Y.shape[1] < 3 or float(h.max() - h.min()) > 1e-9 * abs(float(h[0])):
+        return np.gradient(Y, t, axis=1, edge_order=2)
+    h0 = h[0]
+    D = np.empty_like(Y)
+    D[:, 1:-1] = (Y[:, 2:] - Y[:, :-2]) / (2 * h0)
+    D[:, 0] = (-3 * Y[:, 0] + 4 * Y[:, 1] - Y[:, 2]) / (2 * h0)
+    D[:, -1] = (3 * Y[:, -1] - 4 * Y[:, -2] + Y[:, -3]) / (2 * h0)
+    return D
+
+
+def recover(cp, t: np.ndarray, rows: dict, fill: np.ndarray | None = None, iterations: int = 2,
+            reg: float = 1e-2) -> np.ndarray:
+    """States on the grid t: the given ``rows`` {state index: values}, the rest by pointwise least squares.
+
+    Layer by layer (:meth:`~.model.Model.layers`), each unknown layer takes
+    ``iterations`` regularised Gauss–Newton steps on ``f_E(x) = d/dt x_E``,
+    damped towards the previous values with weight ``reg`` (relative to the
+    mean squared sensitivity): strong damping for rough guesses, whose finite
+    differences are noisy; one lightly damped step for collocation seeds.
+    """
+    model = cp.model
+    n = model.n
+    X = np.zeros((n, len(t))) if fill is None else np.array(fill, dtype=float)
+    for i, row in rows.items():
+        X[i] = row
+    k = len(t)
+    for E, U in model.layers(frozenset(rows)):
+        Xdot = derivative(X[E], t)
+        X0U = X[U].copy()
+        for _ in range(iterations):
+            Fv, Jv = model.points.pointwise("fj", X, cp.p)
+            Jv = Jv.reshape(n, n, k, order="F").transpose(2, 0, 1)  # (k, n, n)
+            res = Fv[E] - Xdot
+            A = Jv[:, E][:, :, U]  # (k, |E|, |U|)
+            AtA = np.einsum("kei,kej->kij", A, A)
+            scale = np.trace(AtA, axis1=1, axis2=2).mean() / len(U) + 1e-300
+            lam = reg * scale + 1e-12
+            Atb = np.einsum("kei,ek->ki", A, -res) - lam * (X[U] - X0U).T
+            with np.errstate(all="ignore"):
+                delta = np.linalg.solve(AtA + lam * np.eye(len(U)), Atb[..., None])[..., 0]
+            if not np.all(np.isfinite(delta)):
+                break
+            X[U] += delta.T
+    return X
+
+
+def _bump(rng, tau):
+    out = np.zeros_like(tau)
+    for kk in range(1, 4):
+        out += rng.standard_normal() * np.sin(np.pi * tau) * np.sin(kk * np.pi * tau) / kk
+    return out
+
+
+def _coordinate_rows(tp) -> list:
+    system = tp.system
+    idx = {s: i for i, s in enumerate(system.states)}
+    return [idx[c] for c in (system.coordinates or system.fixed_start) if c in idx]
+
+
+def random_seed(tp, i: int, *, seed: int, amplitude: float, retry: int = 0, grid: int = 257) -> Seed:
+    """Seed i of the random smooth family: coordinates blend start → end plus a smooth random bump.
+
+    Seed 0 has a small bump (0.2 × ``amplitude``), the others the full one;
+    ``retry`` > 0 draws another bump of the same seed (after a singular start).
+    """
+    system = tp.system
+    rng = np.random.default_rng([seed, i, retry])
+    t = np.linspace(0.0, tp.T, grid)
+    tau = t / tp.T
+    blend = 3 * tau**2 - 2 * tau**3
+    amp = amplitude * (0.2 if i == 0 and retry == 0 else 1.0)
+    rows = {}
+    idx = {s: k for k, s in enumerate(system.states)}
+    for k in _coordinate_rows(tp):
+        c = system.states[k]
+        q0 = tp.start.get(c, tp.end.get(c, 0.0))
+        q1 = tp.end.get(c, tp.start.get(c, 0.0))
+        rows[k] = q0 + (q1 - q0) * blend + amp * tp.scale * _bump(rng, tau)
+    fill = np.zeros((tp.n, grid))
+    free = [k for k in range(tp.n) if k not in rows]
+    fill[free] = 0.1 * amp * rng.standard_normal((len(free), 1))
+    for s, v in {**tp.start, **tp.end}.items():  # fixed non-coordinate states (velocities) blend too
+        k = idx[s]
+        if k not in rows:
+            a, b = tp.start.get(s, v), tp.end.get(s, v)
+            fill[k] = a + (b - a) * blend
+    X = recover(tp.cp, t, rows, fill)
+    return Seed(label=f"random {i}" + (f" (retry {retry})" if retry else ""), kind="random", t=t, X=X, index=i)
+
+
+def perturbed(tp, seed: Seed, retry: int, *, amplitude: float, base: int = 0) -> Seed:
+    """The seed with its coordinates moved by a smooth random bump and the other states recovered again.
+
+    Used after a singular start (the necessary conditions are degenerate at
+    the seed, e.g. u ≡ 0 on the Heisenberg system).
+    """
+    rng = np.random.default_rng([base, seed.index, 1000 + retry])
+    tau = seed.t / tp.T
+    # The lowest mode only: higher harmonics would put loops into the path (Heisenberg's costlier extremals).
+    rows = {k: seed.X[k] + amplitude * tp.scale * rng.standard_normal() * np.sin(np.pi * tau)
+            for k in _coordinate_rows(tp)}
+    X = recover(tp.cp, seed.t, rows, np.zeros_like(seed.X))
+    return Seed(label=f"{seed.label}, perturbed ({retry})", kind=seed.kind, t=seed.t, X=X, index=seed.index)
+
+
+# --------------------------------------------------------------------------- user guesses
+def _rows_by_name(states, names) -> dict:
+    """{row in ``states``: row in the guess} for the guess rows named like states."""
+    where = {symbol_name(s): i for i, s in enumerate(states)}
+    out = {}
+    for j, nm in enumerate(names):
+        if nm in where:
+            out[where[nm]] = j
+    return out
+
+
+def from_guess(tp, guess, grid: int = 257) -> Seed:
+    """A seed from a user's guess (see the module docstring for the accepted forms).
+
+    Rows are matched to states by name; a guess with only some states (at
+    least the coordinates, or the states fixed at both ends) has the rest
+    recovered by :func:`recover`.  A guess on another horizon is rescaled in time.
+    """
+    system = tp.system
+    n = tp.n
+    states = system.states
+    t = np.linspace(0.0, tp.T, grid)
+    names = [symbol_name(s) for s in states]
+    if isinstance(guess, Solution):
+        tg = np.asarray(guess.t, float)
+        if not np.all(np.isfinite(guess.x)):
+            raise BHError("the guess Solution contains non-finite states; pass a finite guess")
+        tq = t * (tg[-1] / tp.T)
+        Xg = np.asarray(guess.sol(np.clip(tq, 0.0, tg[-1]))) if guess.sol is not None else resample(tg, guess.x, tq)
+        gnames = [symbol_name(s) for s in guess.states]
+        return _seed_from_rows(tp, t, Xg, gnames, "the guess Solution")
+    if isinstance(guess, Mapping):
+        rows, gnames = [], []
+        for k, v in guess.items():
+            arr = guess_array(np.atleast_2d(np.asarray(v, dtype=float)), 1, f"guess for {k}")
+            rows.append(resample(np.linspace(0.0, tp.T, arr.shape[1]), arr, t)[0])
+            gnames.append(symbol_name(k))
+        return _seed_from_rows(tp, t, np.array(rows), gnames, "the guess dict")
+    if callable(guess):
+        try:
+            X = np.asarray(guess(t), dtype=float)
+        except Exception as exc:  # noqa: BLE001 - the user's function failed: say so, with its error
+            raise BHError(f"the guess callable failed at t = linspace(0, T, {grid}): {type(exc).__name__}: {exc}") from exc
+        X = guess_array(X.reshape(X.shape[0], -1) if X.ndim else X, X.shape[0] if X.ndim else 0,
+                        "array returned by the guess callable")
+        if X.shape[1] != grid:
+            raise ShapeError(f"guess(t) must return one column per time point: shape (rows, {grid}); got {X.shape}")
+        return _seed_from_rows(tp, t, X, _default_names(tp, X.shape[0]), "the guess callable")
+    if isinstance(guess, tuple) and len(guess) == 2:
+        tg = np.asarray(guess[0], dtype=float)
+        X = guess_array(guess[1], np.shape(guess[1])[0] if np.ndim(guess[1]) == 2 else -1, "guess x of (t, x)")
+        if tg.ndim != 1 or len(tg) != X.shape[1] or not np.all(np.diff(tg) > 0):
+            raise ShapeError(f"a (t, x) guess needs increasing t with len(t) = x.shape[1]; got t {tg.shape}, "
+                             f"x {X.shape}")
+        return _seed_from_rows(tp, t, resample(tg * (tp.T / tg[-1]), X, t), _default_names(tp, X.shape[0]),
+                               "the (t, x) guess")
+    X = guess_array(guess, np.shape(guess)[0] if np.ndim(guess) == 2 else -1, "guess array")
+    Xr = resample(np.linspace(0.0, tp.T, X.shape[1]), X, t)
+    return _seed_from_rows(tp, t, Xr, _default_names(tp, X.shape[0]), "the guess array")
+
+
+def _default_names(tp, rows: int) -> list:
+    """Names of the rows of an unnamed guess: every state, or the coordinates, or the states fixed at the ends."""
+    system = tp.system
+    if rows == tp.n:
+        return [symbol_name(s) for s in system.states]
+    coords = list(system.coordinates or system.fixed_start)
+    if rows == len(coords):
+        return [symbol_name(s) for s in coords]
+    fixed = [s for s in system.states if s in set(system.fixed_start) | set(system.fixed_end)]
+    if rows == len(fixed):
+        return [symbol_name(s) for s in fixed]
+    raise ShapeError(
+        f"an unnamed guess must have one row per state ({tp.n}), per coordinate ({len(coords)}: "
+        f"{', '.join(map(symbol_name, coords))}) or per fixed state ({len(fixed)}); got {rows} rows. "
+        "Pass a dict {state: values} to give other rows."
+    )
+
+
+def _seed_from_rows(tp, t, Xg, gnames, what) -> Seed:
+    system = tp.system
+    if not np.all(np.isfinite(Xg)):
+        raise BHError(f"{what} contains non-finite values (NaN or inf); a guess must be finite at every time")
+    where = _rows_by_name(system.states, gnames)
+    coords = set(_coordinate_rows(tp))
+    if not where:
+        raise ShapeError(f"{what} names none of the states {', '.join(map(symbol_name, system.states))}")
+    if not coords <= set(where):
+        missing = [symbol_name(system.states[k]) for k in sorted(coords - set(where))]
+        raise ShapeError(f"{what} lacks the coordinates {missing}; a guess must give at least every coordinate")
+    rows = {k: Xg[j] for k, j in where.items()}
+    complete = len(rows) == tp.n
+    X = np.array([rows[k] for k in range(tp.n)]) if complete else recover(tp.cp, t, rows, iterations=2, reg=1e-3)
+    return Seed(label="guess", kind="guess", t=t, X=X)
+
+
+# --------------------------------------------------------------------------- collocation seeds
+def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) -> tuple[list, str]:
+    """One seed per start of a coarse collocation multistart (None where IPOPT failed), and a note.
+
+    Returns ([], reason) if the problem cannot be transcribed (no ControlProblem and no
+    reading of the equations as a control system).
+    """
+    from .. import direct
+
+    try:
+        prob = direct.direct_problem(tp.system)
+    except (BHError, TypeError, ValueError) as exc:
+        return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
+    try:
+        start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
+        starts = direct.collocation_starts(prob, tp.T, start, end, parameters=tp.cp.parameters,
+                                           intervals=intervals, tol=tol, starts=count, seed=seed)
+    except (BHError, TypeError, ValueError) as exc:
+        return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
+    grid = np.linspace(0.0, tp.T, 8 * max(intervals, 8) + 1)
+    seeds = []
+    for i, dsol in enumerate(starts):
+        if dsol is None:
+            seeds.append(None)
+            continue
+        X = _seed_states(tp, dsol, grid)
+        if X is None:
+            seeds.append(None)
+            continue
+
+        def refine(i=i, dsol=dsol):
+            fine = direct.collocation_starts(prob, tp.T, start, end, parameters=tp.cp.parameters,
+                                             intervals=4 * intervals, tol=min(tol, 1e-8), starts=1, seed=seed,
+                                             guess=dsol)[0]
+            if fine is None:
+                return None
+            g2 = np.linspace(0.0, tp.T, 8 * 4 * intervals + 1)
+            X2 = _seed_states(tp, fine, g2)
+            return None if X2 is None else Seed(label=f"collocation {i} (4× finer)", kind="collocation", t=g2,
+                                                X=X2, cost=fine.attempt_cost, index=i)
+
+        seeds.append(Seed(label=f"collocation {i}", kind="collocation", t=grid, X=X, cost=dsol.attempt_cost,
+                          index=i, refine=refine))
+    note = (f"collocation seeds (LG3, {intervals} intervals, IPOPT tol {tol:g}, {count} start(s), "
+            f"{sum(s is not None for s in seeds)} converged)")
+    return seeds, note
+
+
+def _direct_endpoints(tp, prob, values: dict) -> dict:
+    """End values of the collocation's states: the system's own, with u^I = Ψ^I(q) q̇ where only q̇ is given."""
+    out = {s: values[s] for s in prob.states if s in values}
+    missing = [s for s in prob.states if s not in out]
+    basis = tp.system.basis
+    if missing and basis is not None:
+        q = {c: values[c] for c in basis.q if c in values}
+        qd = [values.get(v) for v in basis.qdot]
+        if len(q) == basis.n and all(v is not None for v in qd):
+            Psi = basis.Psi.subs({**q, **{p: v for p, v in tp.cp.parameters.items()}})
+            u = [float(e) for e in Psi * sp.Matrix(qd)]
+            for s in missing:
+                if s in basis.u:
+                    out[s] = u[basis.u.index(s)]
+    return out
+
+
+def _seed_states(tp, dsol, grid):
+    """Every state on ``grid`` from a collocation solution: its states, the rest recovered (one light step)."""
+    idx = {s: i for i, s in enumerate(tp.system.states)}
+    Xd = np.asarray(dsol.sol(grid))
+    rows = {idx[sym]: Xd[k] for k, sym in enumerate(dsol.states) if sym in idx}
+    if not rows:
+        return None
+    X = recover(tp.cp, grid, rows, iterations=1, reg=1e-4)
+    return X if np.all(np.isfinite(X)) else None
