@@ -123,3 +123,86 @@ def test_solve_without_native_code_gives_the_same_extremal(cache, monkeypatch):
     assert fast._compiled.model.points.backend == "native"
     assert slow.converged and abs(slow.cost - math.pi) <= 1e-9 * math.pi
     assert abs(slow.cost - fast.cost) <= 1e-12 * math.pi
+
+
+# --------------------------------------------------------------------------- a damaged or shared cache
+_CHILD = """
+import importlib.util, sys, numpy as np, casadi as ca
+# bhutils.native alone (it imports nothing else of bhutils): a child process starts in a fraction of a second.
+spec = importlib.util.spec_from_file_location("bh_native", sys.argv[1])
+native = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(native)
+x = ca.SX.sym("x", 2)
+f = native.native(ca.Function("t_native_damage", [x], [ca.vertcat(x[0] * x[1], ca.sin(x[0]))]))
+print(f.backend, float(f(np.array([0.5, 2.0]))[0].ravel()[0]), native.status().get("repaired", []))
+"""
+
+
+def _child(cache, env_extra=None):
+    import subprocess
+    import sys
+
+    env = dict(os.environ, BHUTILS_CACHE=str(cache), **(env_extra or {}))
+    env.pop("BHUTILS_NATIVE", None)
+    return subprocess.run([sys.executable, "-c", _CHILD, native.__file__], capture_output=True, text=True, env=env,
+                          timeout=120)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "checksum missing"])
+def test_a_damaged_cached_library_is_detected_and_rebuilt(cache, damage):
+    """A truncated library killed every later process with SIGBUS inside ctypes.CDLL; now it is rebuilt."""
+    first = _child(cache)
+    assert first.returncode == 0 and first.stdout.startswith("native 1.0"), first.stderr
+    (lib,) = cache.glob("t_native_damage-*.so")
+    if damage == "truncate":
+        data = lib.read_bytes()
+        lib.write_bytes(data[: len(data) // 3])
+    elif damage == "garbage":
+        lib.write_bytes(b"\x7fELF" + os.urandom(2000))
+    else:
+        os.remove(str(lib) + ".sha256")
+    again = _child(cache)  # in a child process: a crash here would be a SIGBUS, not a test failure message
+    assert again.returncode == 0, (again.returncode, again.stderr[-2000:])
+    backend, value, repaired = again.stdout.split(" ", 2)
+    assert backend == "native" and float(value) == 1.0 and "rebuilt" in repaired
+    third = _child(cache)  # the rebuilt library is intact: loaded without another rebuild
+    assert third.stdout.strip().endswith("[]")
+
+
+def test_the_cache_directory_is_private(tmp_path, monkeypatch):
+    fresh = tmp_path / "new" / "cache"
+    monkeypatch.setenv("BHUTILS_CACHE", str(fresh))
+    monkeypatch.setattr(native, "_FALLBACK", {})
+    assert native.cache_dir() == str(fresh)
+    assert (os.stat(fresh).st_mode & 0o777) == 0o700
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o777)  # world-writable: another user could plant a library there
+    monkeypatch.setenv("BHUTILS_CACHE", str(shared))
+    used = native.cache_dir()
+    assert used != str(shared) and (os.stat(used).st_mode & 0o777) == 0o700
+    assert "writable by group or others" in native.status()["cache_warning"]
+    # Owned by someone else (simulated: this process pretends to be another user).
+    monkeypatch.setattr(native, "_FALLBACK", {})
+    mine = tmp_path / "mine"
+    mine.mkdir(mode=0o700)
+    monkeypatch.setenv("BHUTILS_CACHE", str(mine))
+    real_uid = os.getuid()
+    monkeypatch.setattr(os, "getuid", lambda: real_uid + 1)
+    assert native.cache_dir() != str(mine)
+    assert "belongs to uid" in native.status()["cache_warning"]
+
+
+def test_a_library_planted_by_someone_else_is_not_loaded(cache):
+    """A library with the right name but no checksum of ours (or a wrong one) is never loaded."""
+    first = _child(cache)
+    (lib,) = cache.glob("t_native_damage-*.so")
+    # Plant: another shared object with a constructor that would announce itself when loaded.
+    src = cache / "evil.c"
+    src.write_text('#include <stdio.h>\n__attribute__((constructor)) static void hi(void) { puts("PLANTED"); }\n')
+    import subprocess
+
+    subprocess.run(["cc", "-shared", "-fPIC", "-o", str(lib), str(src)], check=True)
+    again = _child(cache)
+    assert "PLANTED" not in again.stdout and again.returncode == 0 and "rebuilt" in again.stdout, \
+        (first.stdout, again.stdout, again.stderr[-500:])

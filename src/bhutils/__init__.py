@@ -32,10 +32,13 @@ from .mechanics import (
     quasi_forces,
     quasi_lagrangian,
 )
+from .vector_fields import constraint_basis, control_basis
 from .system import ControlProblem, FirstOrderSystem, MassMatrixNumericSystem, NumericSystem
 
 __all__ = [
     "QuasiBasis",
+    "control_basis",
+    "constraint_basis",
     "hamel_coefficients",
     "transpositional_residual",
     "check_transpositional_relation",

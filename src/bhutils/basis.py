@@ -227,12 +227,20 @@ class QuasiBasis:
         The number m of constraints, ``0 <= m <= n``.
     parameters : sequence of Symbol, optional
         Constant symbols (radii, inertias) that Ψ, Lagrangians and costs may use.
+    quasi_velocities : sequence, optional
+        Symbols (or names) for u¹..uⁿ instead of ``u_<label>``: a control system
+        keeps its controls' own names, e.g. ``(u_1, u_2, v, w)`` for the car
+        (see :func:`bhutils.vector_fields.control_basis`).
     labels : sequence, optional
         The subscripts used to name u, Q, a, ȷ and μ (default 1..n).  The paper
         numbers the falling disc's constraints 4 and 5; pass ``labels=(4, 5, 1, 2, 3)``
         to keep its names while the constraint rows come first.
     point : mapping, optional
         A point {q: value}; Ψ must be invertible there as well.
+    Phi : matrix-like, optional
+        Ψ⁻¹ when it is known in closed form (the builders of
+        :mod:`bhutils.vector_fields` know it); it is checked, Ψ·Φ = 1, instead of
+        inverting Ψ symbolically.
     simplify : callable, optional
         The simplifier applied to Φ and γ.
 
@@ -255,6 +263,8 @@ class QuasiBasis:
         *,
         parameters: Sequence[sp.Symbol] = (),
         labels: Sequence | None = None,
+        quasi_velocities: Sequence | None = None,
+        Phi=None,
         point: Mapping | None = None,
         simplify: Simplifier = simplify_expr,
     ):
@@ -282,7 +292,13 @@ class QuasiBasis:
             raise ShapeError(f"labels must be {n} distinct subscripts; got {labels!r}")
         self.labels = labels
         self.qdot = tuple(sp.Symbol(_dot_name(c)) for c in self.q)
-        self.u = tuple(sp.Symbol(f"u_{k}") for k in labels)
+        if quasi_velocities is None:
+            self.u = tuple(sp.Symbol(f"u_{k}") for k in labels)
+        else:
+            names = tuple(sp.Symbol(v) if isinstance(v, str) else v for v in quasi_velocities)
+            if len(names) != n or not all(isinstance(v, sp.Symbol) for v in names) or len(set(names)) != n:
+                raise ShapeError(f"quasi_velocities must be {n} distinct symbols or names; got {quasi_velocities!r}")
+            self.u = names
         self.Q = tuple(sp.Symbol(f"Q_{k}") for k in labels)
         self.a = tuple(sp.Symbol(f"a_{k}") for k in labels)
         self.jerk = tuple(sp.Symbol(f"\\jmath_{{{k}}}") for k in labels)
@@ -294,15 +310,45 @@ class QuasiBasis:
                 f"coordinate or parameter names clash with bhutils' generated symbols: {sorted(map(str, clash))}"
             )
 
-        det = simplify(self.Psi.det())
-        if det == 0:
-            raise SingularError("Psi is singular: det(Psi) simplifies to 0, so no inverse Phi exists")
-        self.det_Psi = det
+        if Phi is not None:
+            Phi = _as_square_matrix(Phi, n)
+            residue = (self.Psi * Phi - sp.eye(n)).applyfunc(lambda e: simplify(sp.expand(e)))
+            if any(e != 0 for e in residue):
+                raise SingularError("the given Phi is not the inverse of Psi: Psi·Phi − 1 does not simplify to 0")
+            self.Phi = _simplify_matrix(Phi, simplify)
+            self._det = None
+        else:
+            det = simplify(self.Psi.det())
+            if det == 0:
+                raise SingularError("Psi is singular: det(Psi) simplifies to 0, so no inverse Phi exists")
+            self._det = det
         if point is not None:
             self.check_invertible_at(point)
-        self.Phi = _simplify_matrix(self.Psi.inv(), simplify)
+        if Phi is None:
+            self.Phi = _simplify_matrix(self.Psi.inv(), simplify)
+
+    @classmethod
+    def from_vector_fields(cls, coordinates, fields, controls=None, **kwargs) -> "QuasiBasis":
+        """The basis of a control system q̇ = Σ g_I(q) w^I; see :func:`bhutils.vector_fields.control_basis`."""
+        from .vector_fields import control_basis
+
+        return control_basis(coordinates, fields, controls, **kwargs)
+
+    @classmethod
+    def from_constraints(cls, coordinates, constraints, free=None, **kwargs) -> "QuasiBasis":
+        """The basis of constraint one-forms a(q) q̇ = 0; see :func:`bhutils.vector_fields.constraint_basis`."""
+        from .vector_fields import constraint_basis
+
+        return constraint_basis(coordinates, constraints, free, **kwargs)
 
     # ------------------------------------------------------------------ views
+    @property
+    def det_Psi(self) -> sp.Expr:
+        """det Ψ, simplified (computed on first use when Φ was given)."""
+        if self._det is None:
+            self._det = self._simplify(self.Psi.det())
+        return self._det
+
     @property
     def free(self) -> range:
         """Indices I = m..n-1 of the free (unconstrained) quasi-velocities."""

@@ -676,7 +676,8 @@ class _Transcription:
             grid = [float(v) for v in self.tau] + [1.0]
             F = ca.integrator("bh_dverify", "cvodes", {"x": x, "t": tau, "p": ca.vec(Wc), "ode": ode}, 0.0, grid,
                               {"abstol": 1e-12, "reltol": 1e-11, "linear_multistep_method": "adams",
-                               "nonlinear_solver_iteration": "functional", "max_num_steps": 200000})
+                               "nonlinear_solver_iteration": "functional", "max_num_steps": 200000,
+                               "disable_internal_warnings": True, "show_eval_warnings": False})
             self._verifier = F.map(N, "serial")
         X0 = np.vstack([Xb[:, :N], np.zeros((1, N))])
         P = np.stack([W[:, k * d:(k + 1) * d].ravel(order="F") for k in range(N)], axis=1)

@@ -27,6 +27,10 @@ __all__ = [
     "falling_disc",
     "rigid_body",
     "falling_disc_vectors",
+    "car",
+    "plate_ball",
+    "chaplygin_sleigh",
+    "martinet",
 ]
 
 half = sp.Rational(1, 2)
@@ -256,3 +260,99 @@ def rigid_body(inertia=None) -> Example:
         start={ps: 0.0, th: 0.0, ph: 0.0, B.u[0]: 0.0, B.u[1]: 0.0, B.u[2]: 0.0},
         end={ps: pi, th: -pi / 4, ph: pi / 5, B.u[0]: 0.0, B.u[1]: 0.0, B.u[2]: 0.0},
     )
+
+
+# --------------------------------------------------------------------------- beyond the paper
+# Systems the paper does not treat, written the way control and mechanics texts write them: as control
+# vector fields (bhutils.vector_fields.control_basis completes Ψ) or as constraint one-forms.
+
+
+def car(end=(1.0, 0.4, 0.5, 0.0), T: float = 1.0) -> Example:
+    """The kinematic car: q = (x, y, θ, φ), ẋ = cos θ v, ẏ = sin θ v, θ̇ = tan φ v, φ̇ = w; cost ½(v² + w²).
+
+    (x, y) is the rear axle's midpoint, θ the heading, φ the steering angle
+    (unit wheelbase).  Default problem: from rest at the origin to ``end`` in T.
+    """
+    from .vector_fields import control_basis
+
+    x, y, th, ph = sp.symbols("x y theta phi", real=True)
+    B = control_basis([x, y, th, ph], [[sp.cos(th), 0], [sp.sin(th), 0], [sp.tan(ph), 0], [0, 1]], ["v", "w"])
+    v, w = B.u_free
+    return Example(name="kinematic car", section="beyond the paper", basis=B, cost=half * (v**2 + w**2), T=T,
+                   start=dict.fromkeys(B.q, 0.0), end=dict(zip(B.q, map(float, end))))
+
+
+def plate_ball(end=(0.0, 0.0, 0.5, 0.0, 0.0), T: float = 1.0) -> Example:
+    """The plate–ball system: a unit ball rolls without slipping or spinning on the plane.
+
+    q = (x, y, ψ, θ, φ), the contact point and the attitude R = R_z(ψ) R_y(θ) R_x(φ).
+    The spatial angular velocity (Ṙ Rᵀ)^∨ = ψ̇ e_z + θ̇ R_z(ψ) e_y + φ̇ R_z(ψ) R_y(θ) e_x
+    must be (−ẏ, ẋ, 0): rolling with the centre moving at (ẋ, ẏ), and no spin
+    about the vertical.  The controls are the rolling velocities v_x = ẋ, v_y = ẏ
+    (the top plate moves at twice that), cost ½(v_x² + v_y²).  Default problem:
+    turning in place, a pure yaw of 0.5, in T = 1.
+    """
+    from .vector_fields import control_basis
+
+    x, y, ps, th, ph = sp.symbols("x y psi theta phi", real=True)
+    c, s = sp.cos, sp.sin
+    # (ψ̇, θ̇, φ̇) = W⁻¹ ω with W = [e_z, R_z e_y, R_z R_y e_x]: the fields of ω = (0, 1, 0) and (−1, 0, 0).
+    Wm = sp.Matrix.hstack(sp.Matrix([0, 0, 1]), sp.Matrix([-s(ps), c(ps), 0]),
+                          sp.Matrix([c(ps) * c(th), s(ps) * c(th), -s(th)]))
+    Winv = Wm.adjugate() / sp.simplify(Wm.det())
+    gx = sp.Matrix([1, 0] + list((Winv * sp.Matrix([0, 1, 0])).applyfunc(sp.simplify)))
+    gy = sp.Matrix([0, 1] + list((Winv * sp.Matrix([-1, 0, 0])).applyfunc(sp.simplify)))
+    B = control_basis([x, y, ps, th, ph], sp.Matrix.hstack(gx, gy), ["v_x", "v_y"])
+    vx, vy = B.u_free
+    return Example(name="plate–ball", section="beyond the paper", basis=B, cost=half * (vx**2 + vy**2), T=T,
+                   start=dict.fromkeys(B.q, 0.0), end=dict(zip(B.q, map(float, end))))
+
+
+def chaplygin_sleigh(end=(1.0, 0.5, 0.5), T: float = 1.0, symbolic: bool = False) -> Example:
+    """The Chaplygin sleigh with thrust and torque (dynamic, Theorem 2).
+
+    q = (x, y, θ), (x, y) the knife edge's contact point; the centre of mass lies
+    a ahead along (cos θ, sin θ); mass m, inertia I about the centre of mass.
+    No slip across the blade: −sin θ ẋ + cos θ ẏ = 0.  The free quasi-velocities
+    are the forward speed v = cos θ ẋ + sin θ ẏ and ω = θ̇; their quasi-forces
+    Q_v (thrust at the contact point) and Q_omega (torque about it) are the
+    controls, cost ½(Q_v² + Q_omega²).  Default (m, I, a) = (1, 1, ½), rest to
+    rest from the origin to ``end``.
+    """
+    from .vector_fields import control_basis
+
+    x, y, th = sp.symbols("x y theta", real=True)
+    if symbolic:
+        mass, I, a = sp.symbols("m I a", positive=True)
+        params, values = [mass, I, a], {mass: 1.0, I: 1.0, a: 0.5}
+    else:
+        mass, I, a = 1, 1, half
+        params, values = [], {}
+    B = control_basis([x, y, th], [[sp.cos(th), 0], [sp.sin(th), 0], [0, 1]], ["v", "omega"], parameters=params)
+    xd, yd, thd = B.qdot
+    L = half * mass * ((xd - a * sp.sin(th) * thd) ** 2 + (yd + a * sp.cos(th) * thd) ** 2) + half * I * thd**2
+    Qv, Qw = B.Q[1:]
+    v, w = B.u_free
+    return Example(name="Chaplygin sleigh (thrust and torque)", section="beyond the paper", basis=B,
+                   lagrangian=sp.expand(L), cost=half * (Qv**2 + Qw**2), values=values, T=T,
+                   start={**dict.fromkeys(B.q, 0.0), v: 0.0, w: 0.0},
+                   end={**dict(zip(B.q, map(float, end))), v: 0.0, w: 0.0})
+
+
+def martinet(alpha: float = 0.0, end=(1.0, 0.5, 0.2), T: float = 1.0) -> Example:
+    """The Martinet distribution: q = (x, y, z), ż = ½ y² ẋ; cost ½((1 + α y)² ẋ² + ẏ²).
+
+    The controls are v_x = ẋ and v_y = ẏ.  On the plane y = 0 the distribution
+    is tangent to its bracket: the lines y = 0, z = const are abnormal curves,
+    and for α ≠ 0 the straight segment from (0, 0, 0) to (1, 0, 0) is a strictly
+    abnormal minimiser (Liu and Sussmann's example).
+    """
+    from .vector_fields import control_basis
+
+    x, y, z = sp.symbols("x y z", real=True)
+    B = control_basis([x, y, z], [[1, 0], [0, 1], [y**2 / 2, 0]], ["v_x", "v_y"])
+    vx, vy = B.u_free
+    al = sp.nsimplify(alpha)
+    return Example(name=f"Martinet (α = {alpha:g})", section="beyond the paper", basis=B,
+                   cost=half * ((1 + al * y) ** 2 * vx**2 + vy**2), T=T,
+                   start=dict.fromkeys(B.q, 0.0), end=dict(zip(B.q, map(float, end))))

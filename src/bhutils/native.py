@@ -48,22 +48,55 @@ _STATE: dict = {"backend": None, "reason": ""}
 _CFLAGS = ("-O2", "-shared", "-fPIC")
 
 
+def _private(d: str) -> str | None:
+    """Why ``d`` is not a private directory of this user (None if it is): owner, mode, kind."""
+    try:
+        st = os.lstat(d)
+    except OSError as exc:
+        return f"cannot stat it ({exc})"
+    import stat
+
+    if not stat.S_ISDIR(st.st_mode):
+        return "it is not a directory (or is a symbolic link)"
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        return f"it belongs to uid {st.st_uid}, not to this user ({os.getuid()})"
+    if st.st_mode & 0o022:
+        return f"it is writable by group or others (mode {oct(st.st_mode & 0o777)})"
+    if not os.access(d, os.W_OK | os.X_OK):
+        return "it is not writable"
+    return None
+
+
+_FALLBACK: dict = {}
+
+
 def cache_dir() -> str:
-    """Directory of the compiled libraries: ``$BHUTILS_CACHE`` or ``~/.cache/bhutils`` (created on demand)."""
+    """Directory of the compiled libraries: ``$BHUTILS_CACHE`` or ``~/.cache/bhutils``, private to this user.
+
+    The directory is created with mode 0700; an existing one is used only if
+    it belongs to this user and nobody else may write to it, because a library
+    loaded from it runs code in this process.  If neither is usable, a fresh
+    private temporary directory (``tempfile.mkdtemp``, mode 0700) serves this
+    process, and :func:`status` says why; a shared, predictable path under
+    /tmp is never used.
+    """
     d = os.environ.get("BHUTILS_CACHE")
     if not d:
         base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
         d = os.path.join(base, "bhutils")
-    try:
-        os.makedirs(d, exist_ok=True)
-        if os.access(d, os.W_OK):
+    with _LOCK:
+        try:
+            os.makedirs(d, mode=0o700, exist_ok=True)
+            why = _private(d)
+        except OSError as exc:
+            why = f"it cannot be created ({exc})"
+        if why is None:
             return d
-    except OSError:
-        pass
-    # A read-only home (some CI sandboxes): fall back to a per-user temporary directory.
-    d = os.path.join(tempfile.gettempdir(), f"bhutils-{os.getuid() if hasattr(os, 'getuid') else 'user'}")
-    os.makedirs(d, exist_ok=True)
-    return d
+        if "dir" not in _FALLBACK:
+            _FALLBACK["dir"] = tempfile.mkdtemp(prefix="bhutils-")
+            _FALLBACK["why"] = f"the cache {d} is not used: {why}; this process compiles into {_FALLBACK['dir']}"
+            _STATE["cache_warning"] = _FALLBACK["why"]
+        return _FALLBACK["dir"]
 
 
 def _compiler() -> list[str]:
@@ -71,7 +104,11 @@ def _compiler() -> list[str]:
 
 
 def status() -> dict:
-    """``{"backend": "native" | "casadi-vm" | None, "reason": str, "cache": path}``; None before first use."""
+    """``{"backend": "native" | "casadi-vm" | None, "reason": str, "cache": path}``; None before first use.
+
+    ``cache_warning`` says why the configured cache directory was not used, and
+    ``repaired`` lists damaged cached libraries that were rebuilt.
+    """
     return dict(_STATE, cache=cache_dir())
 
 
@@ -86,7 +123,8 @@ class VMFunction:
         self.n_in, self.n_out = fn.n_in(), fn.n_out()
 
     def __call__(self, *args) -> tuple[np.ndarray, ...]:
-        out = self.fn(*args)
+        with _LOCK:  # one casadi.Function object is not called from two threads at once
+            out = self.fn(*args)
         if self.n_out == 1:
             out = (out,)
         return tuple(np.array(o, dtype=float).reshape(self.fn.size_out(i)) for i, o in enumerate(out))
@@ -228,8 +266,50 @@ def _dense_version(fn):
                        [fn.name_in(i) for i in range(fn.n_in())], [fn.name_out(i) for i in range(fn.n_out())])
 
 
+_ELF = b"\x7fELF"
+
+
+def _digest(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _intact(lib: str) -> str | None:
+    """Why a cached library must not be loaded (None if it may): missing checksum, wrong owner, damage.
+
+    ``ctypes.CDLL`` on a truncated library can kill the process (SIGBUS while
+    mapping it), so a library is loaded only if its SHA-256 equals the one
+    recorded beside it when it was built.
+    """
+    side = lib + ".sha256"
+    try:
+        st = os.stat(lib)
+        with open(side) as fh:
+            recorded = fh.read().strip()
+    except OSError as exc:
+        return f"no checksum ({exc.strerror})"
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        return "it belongs to another user"
+    if st.st_mode & 0o022:
+        return "it is writable by group or others"
+    with open(lib, "rb") as fh:
+        if fh.read(4) != _ELF:
+            return "it is not a shared library (no ELF header)"
+    if _digest(lib) != recorded:
+        return "its checksum does not match (truncated or modified)"
+    return None
+
+
 def _build(fns, name: str) -> str:
-    """Path of the shared library holding ``fns`` (compiled now unless the cache has it)."""
+    """Path of the shared library holding ``fns``: from the cache if intact, else compiled now.
+
+    The library and its checksum are written to temporary files in the cache
+    and renamed into place (atomic), the checksum first; a damaged or
+    unverifiable cached library is removed and rebuilt.
+    """
     import casadi as ca
 
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": False, "with_mem": False})
@@ -241,18 +321,31 @@ def _build(fns, name: str) -> str:
     d = cache_dir()
     lib = os.path.join(d, f"{name}-{key[:20]}.so")
     if os.path.exists(lib):
-        return lib
+        why = _intact(lib)
+        if why is None:
+            return lib
+        _STATE["repaired"] = _STATE.get("repaired", []) + [f"{os.path.basename(lib)}: {why}; rebuilt"]
+        for f in (lib, lib + ".sha256"):
+            try:
+                os.remove(f)
+            except OSError:
+                pass
     fd, src = tempfile.mkstemp(suffix=".c", dir=d)
     with os.fdopen(fd, "w") as fh:
         fh.write(source)
     tmp = src[:-2] + ".so"
+    side_tmp = src[:-2] + ".sha256"
     try:
         proc = subprocess.run([*cc, *_CFLAGS, "-o", tmp, src, "-lm"], capture_output=True, text=True)
         if proc.returncode != 0:
             raise OSError(f"{' '.join(cc)} failed: {proc.stderr.strip()[:500]}")
+        os.chmod(tmp, 0o700)
+        with open(side_tmp, "w") as fh:
+            fh.write(_digest(tmp))
+        os.replace(side_tmp, lib + ".sha256")
         os.replace(tmp, lib)  # atomic: concurrent builders of the same source are harmless
     finally:
-        for f in (src, tmp):
+        for f in (src, tmp, side_tmp):
             if os.path.exists(f):
                 os.remove(f)
     return lib

@@ -61,14 +61,16 @@ def _hamel_terms(basis: QuasiBasis, p: dict, r: int) -> sp.Expr:
 def kinematic_cost(basis: QuasiBasis, cost) -> sp.Expr:
     """Validate a kinematic cost and return it as C(q, u^I).
 
-    A cost written in the velocities q̇ is rewritten in quasi-velocities first.
+    A cost written in the velocities q̇ is rewritten in quasi-velocities first
+    and restricted to admissible motions (u^σ = 0), as the dynamic path does.
     It must then depend only on the coordinates, the declared parameters and
     the free quasi-velocities: the paper's derivation (§4.1) uses that C does
     not depend on the constrained u^σ.
     """
     C = sp.sympify(cost)
     if C.free_symbols & set(basis.qdot):
-        C = basis.to_quasi(C)
+        # A cost in the velocities: on admissible motions q̇ = Φ_I u^I, so u^σ = 0 is applied too.
+        C = basis.constrain(basis.to_quasi(C))
     bad = C.free_symbols & set(basis.u_constrained)
     if bad:
         raise CostError(

@@ -65,7 +65,7 @@ def _verifier(model, M: int):
         ode = dt * model.Faug(x[:n], p)
         opts = {"abstol": ATOL, "reltol": RTOL, "linear_multistep_method": "adams",
                 "nonlinear_solver_iteration": "functional", "max_num_steps": 200000,
-                "print_stats": False}
+                "print_stats": False, "disable_internal_warnings": True, "show_eval_warnings": False}
         F = ca.integrator("bh_verify", "cvodes", {"x": x, "p": ca.vertcat(p, dt), "ode": ode}, 0.0,
                           list(_FRACTIONS), opts)
         return F.map(M, "serial")

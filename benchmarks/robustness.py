@@ -1,0 +1,167 @@
+"""Does the default ``solve`` find the minimum on end points it has never seen?
+
+For each system, ``--draws`` end points are drawn at random (seeded, from the
+ranges in :data:`SYSTEMS`).  For each, the default ``bhutils.solve(S, T,
+start, end)`` is compared with the best of a 12-start direct multistart
+(LG3 collocation, ``bhutils.direct.solve_direct`` with ``starts=12``), whose
+best start is then refined by doubling the grid until its cost settles to
+1e-10 (``direct_converged_cost``).  A draw is a *hit* when the default cost
+equals that reference to 1e-6 (relative), a *miss* when it is higher (the
+Solution must then carry a flag, which is reported), *better* when it is
+lower (the direct multistart missed the minimum), and a *failure* when the
+default raised or returned an unverified result.
+
+Usage: python benchmarks/robustness.py [--draws 20] [--systems a,b] [--markdown FILE] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+import numpy as np
+from _common import machine, write_markdown
+
+PI = math.pi
+
+
+def _ranges_paper():
+    return {
+        "Heisenberg": (lambda X: X.heisenberg(), {"x": (-1, 1), "y": (-1, 1), "z": (-1.5, 1.5)}),
+        "vertical disc": (lambda X: X.vertical_disc(),
+                          {"x": (-1.5, 1.5), "y": (-1.5, 1.5), "theta": (-PI, PI), "phi": (-PI / 2, PI / 2)}),
+        "falling disc": (lambda X: X.falling_disc(),
+                         {"phi": (-PI / 2, PI / 2), "theta": (PI / 2 - 0.4, PI / 2 + 0.4), "psi": (-PI, PI),
+                          "x": (-1.5, 1.5), "y": (-1.5, 1.5)}),
+        "vertical disc, dynamic": (lambda X: X.vertical_disc(dynamic=True),
+                                   {"x": (-1, 1), "y": (-1, 1), "theta": (-PI / 2, PI / 2), "phi": (-PI / 2, PI / 2)}),
+        "rigid sphere": (lambda X: X.rigid_body(inertia=(1, 1, 1)),
+                         {"psi": (-PI / 2, PI / 2), "theta": (-1.0, 1.0), "phi": (-PI / 2, PI / 2)}),
+        "rigid body (1, 2, 3)": (lambda X: X.rigid_body(inertia=(1, 2, 3)),
+                                 {"psi": (-PI / 2, PI / 2), "theta": (-1.0, 1.0), "phi": (-PI / 2, PI / 2)}),
+    }
+
+
+def _ranges_beyond():
+    return {
+        "car": (lambda X: X.car(), {"x": (-1, 1), "y": (-1, 1), "theta": (-PI / 2, PI / 2), "phi": (-0.5, 0.5)}),
+        "plate–ball": (lambda X: X.plate_ball(),
+                       {"x": (-1, 1), "y": (-1, 1), "psi": (-1, 1), "theta": (-0.5, 0.5), "phi": (-0.5, 0.5)}),
+        "Chaplygin sleigh": (lambda X: X.chaplygin_sleigh(), {"x": (-1, 1), "y": (-1, 1), "theta": (-PI / 2, PI / 2)}),
+        "Martinet (α = 0.5)": (lambda X: X.martinet(alpha=0.5), {"x": (-1, 1), "y": (-1, 1), "z": (-0.3, 0.3)}),
+    }
+
+
+#: name → (Example builder, {coordinate name: (low, high)} of the end point; the start is the Example's).
+SYSTEMS = {**_ranges_paper(), **_ranges_beyond()}
+
+
+def system_of(E):
+    from bhutils import dynamic_optimal_control, kinematic_optimal_control
+
+    if E.lagrangian is not None and E.cost is not None and set(E.cost.free_symbols) & set(E.basis.Q):
+        return dynamic_optimal_control(E.basis, E.lagrangian, E.cost, parameters=list(E.values))
+    return kinematic_optimal_control(E.basis, E.cost)
+
+
+def reference(S, E, end):
+    """Best of a 12-start LG3 multistart on 16 intervals, refined until the cost settles to 1e-10."""
+    from bhutils.direct import direct_converged_cost, solve_direct
+
+    best = solve_direct(S, E.T, E.start, end, parameters=E.values or None, intervals=16, starts=12, seed=1,
+                        raise_on_failure=False)
+    if not best.solver_success:
+        return None
+    fine = direct_converged_cost(S, E.T, E.start, end, parameters=E.values or None, rel_tol=1e-10, intervals=32,
+                                 guess=best, raise_on_failure=False)
+    return fine.attempt_cost if fine.solver_success else best.attempt_cost
+
+
+def run(names, draws: int, seed: int = 2026):
+    from bhutils import examples as X
+    from bhutils import solve
+
+    rows, records = [], []
+    for name in names:
+        make, ranges = SYSTEMS[name]
+        E = make(X)
+        S = system_of(E)
+        solve(S, E.T, E.start, E.end, parameters=E.values or None, raise_on_failure=False)  # compile once
+        rng = np.random.default_rng([seed, sum(map(ord, name))])
+        counts = {"hit": 0, "miss": 0, "better": 0, "failure": 0, "no reference": 0}
+        flagged_misses = 0
+        times = []
+        for d in range(draws):
+            end = dict(E.end)
+            for q in E.basis.q:
+                lo, hi = ranges[str(q)]
+                end[q] = float(rng.uniform(lo, hi))
+            t0 = time.perf_counter()
+            try:
+                sol = solve(S, E.T, E.start, end, parameters=E.values or None, raise_on_failure=False)
+            except Exception as exc:  # noqa: BLE001 - a benchmark records every failure
+                sol, err = None, f"{type(exc).__name__}: {exc}"
+            times.append(time.perf_counter() - t0)
+            ref = reference(S, E, end)
+            rec = {"system": name, "draw": d, "end": {str(k): v for k, v in end.items()}, "reference": ref}
+            if sol is None or not sol.converged:
+                verdict = "failure"
+                rec["reason"] = err if sol is None else sol.reason
+            elif ref is None:
+                verdict = "no reference"
+            else:
+                rel = (sol.cost - ref) / abs(ref)
+                rec["relative"] = rel
+                verdict = "hit" if abs(rel) <= 1e-6 else ("miss" if rel > 0 else "better")
+                if verdict == "miss" and sol.flags:
+                    flagged_misses += 1
+            if sol is not None:
+                rec.update(cost=sol.cost if sol.converged else None, flags=list(sol.flags))
+            rec["verdict"] = verdict
+            counts[verdict] += 1
+            records.append(rec)
+        ok = counts["hit"] + counts["better"]
+        rows.append((name, draws, counts, flagged_misses, ok / draws, float(np.median(times))))
+    return rows, records
+
+
+def markdown(rows) -> str:
+    lines = ["### Robustness: the default `solve` against a 12-start fine direct multistart, random end points", "",
+             "| system | draws | hits | better than direct | misses (flagged) | failures | no reference | "
+             "success rate | median time (s) |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    tot = {"draws": 0, "ok": 0}
+    for name, draws, c, flagged, rate, med in rows:
+        lines.append(f"| {name} | {draws} | {c['hit']} | {c['better']} | {c['miss']} ({flagged}) | {c['failure']} | "
+                     f"{c['no reference']} | {100 * rate:.0f} % | {med:.3f} |")
+        tot["draws"] += draws
+        tot["ok"] += c["hit"] + c["better"]
+    if tot["draws"]:
+        lines.append(f"| **all** | {tot['draws']} | | | | | | {100 * tot['ok'] / tot['draws']:.1f} % | |")
+    lines += ["", "A hit: equal to the reference to 1e-6 relative; better: lower than the reference by more "
+              "(the direct multistart missed the minimum); a miss: higher (flagged: the Solution carried a flag); "
+              "a failure: no verified extremal.", "", machine()]
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--draws", type=int, default=20)
+    ap.add_argument("--systems", default=",".join(SYSTEMS))
+    ap.add_argument("--markdown", metavar="FILE")
+    ap.add_argument("--json", metavar="FILE")
+    args = ap.parse_args(argv)
+    names = [n for n in args.systems.split(",") if n]
+    rows, records = run(names, args.draws)
+    text = markdown(rows)
+    print(text)
+    write_markdown(args.markdown, text)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(records, fh, indent=1, default=float)
+
+
+if __name__ == "__main__":
+    main()

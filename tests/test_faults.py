@@ -1,0 +1,89 @@
+"""Faults a user's process must survive: several threads, Ctrl-C during a solve.
+
+Each scenario runs in a child process, so that a crash (SIGSEGV, SIGBUS,
+"malloc(): unaligned tcache chunk") shows up as that child's exit code
+instead of taking the test run down with it.  The damaged and shared kernel
+cache cases are in test_native.py.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+
+def _run(code: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = dict(os.environ)
+    env.pop("BHUTILS_NATIVE", None)
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def test_solve_from_several_threads_on_one_system():
+    """Two threads calling solve on one system (indirect and direct, shared caches) get the right answers."""
+    out = _run("""
+        import math, threading
+        from bhutils import examples, kinematic_optimal_control, solve
+        E = examples.heisenberg()
+        S = kinematic_optimal_control(E.basis, E.cost)
+        x, y, z = E.basis.q
+        results, errors = {}, []
+        def work(a, method):
+            try:
+                for _ in range(3):
+                    s = solve(S, 1.0, E.start, {x: 0.0, y: 0.0, z: a}, method=method,
+                              **({"intervals": 24} if method == "direct" else {}))
+                    results.setdefault((a, method), []).append(s.cost)
+            except Exception as exc:
+                errors.append(repr(exc))
+        threads = [threading.Thread(target=work, args=(a, m)) for a in (0.5, 1.5) for m in ("indirect", "direct")]
+        for t in threads: t.start()
+        for t in threads: t.join()
+        assert not errors, errors
+        for (a, m), costs in results.items():
+            tol = 1e-9 if m == "indirect" else 1e-5
+            assert all(abs(c - math.pi * a) <= tol * math.pi * a for c in costs), (a, m, costs)
+        print("OK", len(results))
+    """)
+    assert out.returncode == 0, (out.returncode, out.stderr[-3000:])
+    assert out.stdout.strip() == "OK 4"
+
+
+@pytest.mark.parametrize("where", ["direct multistart (inside IPOPT)", "indirect multistart"])
+def test_ctrl_c_stops_a_solve_within_a_second_and_leaves_the_state_sane(where):
+    long_call = {
+        "direct multistart (inside IPOPT)":
+            "solve_direct(S, E.T, E.start, E.end, parameters=E.values, intervals=96, starts=500)",
+        "indirect multistart": "solve(S, E.T, E.start, E.end, parameters=E.values, starts=500)",
+    }[where]
+    out = _run(f"""
+        import os, signal, threading, time
+        from bhutils import examples, kinematic_optimal_control, solve
+        from bhutils.direct import solve_direct
+        E = examples.falling_disc()
+        S = kinematic_optimal_control(E.basis, E.cost)
+        first = solve(S, E.T, E.start, E.end, parameters=E.values)  # compiles the kernels
+        fired = []
+        def ctrl_c():
+            time.sleep(1.5)
+            fired.append(time.perf_counter())
+            os.kill(os.getpid(), signal.SIGINT)
+        threading.Thread(target=ctrl_c, daemon=True).start()
+        try:
+            {long_call}
+            print("NOT INTERRUPTED")
+        except KeyboardInterrupt:
+            print("INTERRUPTED", time.perf_counter() - fired[0])
+        again = solve(S, E.T, E.start, E.end, parameters=E.values)
+        print("AFTER", again.converged, abs(again.cost - first.cost) <= 1e-12 * first.cost)
+    """)
+    assert out.returncode == 0, out.stderr[-3000:]
+    lines = out.stdout.split("\n")
+    verdict = [ln for ln in lines if ln.startswith(("INTERRUPTED", "NOT"))]
+    assert verdict and verdict[0].startswith("INTERRUPTED"), out.stdout
+    assert float(verdict[0].split()[1]) < 1.0
+    assert "AFTER True True" in out.stdout
