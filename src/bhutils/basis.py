@@ -176,6 +176,32 @@ def _check_free_symbols(what: str, expr, allowed: set) -> None:
         )
 
 
+def _chart_declaration(q: tuple, periodic, equivalences) -> tuple[dict, tuple]:
+    """Validate the declaration of angle coordinates and chart equivalences (see :class:`QuasiBasis`)."""
+    if periodic is None:
+        per = {}
+    elif isinstance(periodic, Mapping):
+        per = {c: sp.sympify(v) for c, v in periodic.items()}
+    else:
+        per = {c: 2 * sp.pi for c in periodic}
+    bad = [c for c in per if c not in q]
+    if bad:
+        raise SymbolError(f"periodic names symbols that are not coordinates: {bad}")
+    for c, v in per.items():
+        if not (v.is_number and v.is_positive):
+            raise ShapeError(f"the period of {c} must be a positive number; got {v}")
+    eqs = []
+    for e in equivalences:
+        if not isinstance(e, Mapping):
+            raise ShapeError("each equivalence must be a dict {coordinate: expression in the coordinates}")
+        m = {c: sp.sympify(v) for c, v in e.items()}
+        stray = set().union(*[v.free_symbols for v in m.values()]) - set(q) if m else set()
+        if [c for c in m if c not in q] or stray:
+            raise SymbolError(f"an equivalence must map coordinates to expressions in the coordinates; got {e}")
+        eqs.append(m)
+    return per, tuple(eqs)
+
+
 def hamel_coefficients(
     Psi, coordinates: Sequence[sp.Symbol], Phi=None, simplify: Simplifier | None = simplify_expr
 ) -> sp.Array:
@@ -243,6 +269,14 @@ class QuasiBasis:
         inverting Ψ symbolically.
     simplify : callable, optional
         The simplifier applied to Φ and γ.
+    periodic : mapping or sequence, optional
+        Coordinates that are angles: {coordinate: period} or a sequence of
+        coordinates (period 2π).  An end point then means a configuration, and
+        :func:`bhutils.solve` searches its representatives (q + k·period).
+    equivalences : sequence of mapping, optional
+        Further maps of the chart that give the same configuration, each
+        {coordinate: expression in the coordinates}; for type-I Euler angles
+        ``{psi: psi + pi, theta: pi - theta, phi: phi + pi}``.
 
     Attributes
     ----------
@@ -267,6 +301,8 @@ class QuasiBasis:
         Phi=None,
         point: Mapping | None = None,
         simplify: Simplifier = simplify_expr,
+        periodic: Mapping | Iterable | None = None,
+        equivalences: Sequence[Mapping] = (),
     ):
         self.q = self.coordinates = _check_coordinates(coordinates)
         n = self.n = len(self.q)
@@ -283,6 +319,7 @@ class QuasiBasis:
         if clash:
             raise SymbolError(f"symbols declared both as coordinates and parameters: {sorted(map(str, clash))}")
         self._simplify = simplify
+        self.periodic, self.equivalences = _chart_declaration(self.q, periodic, equivalences)
 
         self.Psi = _as_square_matrix(Psi, n)
         _check_free_symbols("Psi", self.Psi, set(self.q) | set(self.parameters))

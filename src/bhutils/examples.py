@@ -114,7 +114,7 @@ def vertical_disc(dynamic: bool = False, symbolic: bool = False) -> Example:
     else:
         mass, I, J = 1, half, sp.Rational(1, 4)
         params, values = [], {}
-    B = QuasiBasis([x, y, th, ph], Psi, 2, parameters=params)
+    B = QuasiBasis([x, y, th, ph], Psi, 2, parameters=params, periodic=(th, ph))  # rolling angle, heading
     xd, yd, thd, phd = B.qdot
     L = half * mass * (xd**2 + yd**2) + half * I * thd**2 + half * J * phd**2
     start = {x: 0.0, y: 0.0, th: 0.0, ph: 0.0}
@@ -193,7 +193,9 @@ def falling_disc(dynamic: bool = False) -> Example:
     )
     Psi = rows.extract([3, 4, 0, 1, 2], list(range(5)))
     params = [r, mass, g, A, C] if dynamic else [r]
-    B = QuasiBasis([ph, th, ps, x, y], Psi, 2, parameters=params, labels=(4, 5, 1, 2, 3))
+    # Heading and rolling angle are periodic; the tilt θ ∈ (0, π) is not (θ → −θ would put the centre
+    # below the ground), so the chart has no further equivalence.
+    B = QuasiBasis([ph, th, ps, x, y], Psi, 2, parameters=params, labels=(4, 5, 1, 2, 3), periodic=(ph, ps))
     u1, u2, u3 = B.u[2:]
     L = None
     if dynamic:
@@ -228,6 +230,11 @@ def rigid_body(inertia=None) -> Example:
     ``inertia=None`` keeps I_xx, I_yy, I_zz symbolic (defaults (1, 1, 1), the
     sphere); a triple of numbers fixes them.  Default problem: the paper's
     reorientation q(0) = 0, ω(0) = 0 → q(1) = (π, −π/4, π/5), ω(1) = 0.
+
+    The basis declares the angles periodic and the chart's equivalence
+    (ψ, θ, φ) ~ (ψ + π, π − θ, φ + π), so ``solve`` treats the end point as an
+    attitude and searches its representatives (pass ``representatives=False``
+    for the chart point itself).
     """
     ps, th, ph = sp.symbols("psi theta phi", real=True)
     Psi = sp.Matrix(
@@ -243,7 +250,10 @@ def rigid_body(inertia=None) -> Example:
     else:
         Ixx, Iyy, Izz = (sp.nsimplify(v) for v in inertia)
         params, values = [], {}
-    B = QuasiBasis([ps, th, ph], Psi, 0, parameters=params)
+    # Every angle is periodic, and the type-I chart has one more equivalence (a half turn about the
+    # intermediate axes): R_z(ψ + π) R_y(π − θ) R_x(φ + π) = R_z(ψ) R_y(θ) R_x(φ).
+    B = QuasiBasis([ps, th, ph], Psi, 0, parameters=params, periodic=(ps, th, ph),
+                   equivalences=[{ps: ps + sp.pi, th: sp.pi - th, ph: ph + sp.pi}])
     u = sp.Matrix(B.u)
     L = B.to_ordinary(half * (Ixx * u[0] ** 2 + Iyy * u[1] ** 2 + Izz * u[2] ** 2))
     L = sp.expand(L)

@@ -26,15 +26,30 @@ from ..errors import SingularError
 __all__ = ["precheck", "explain", "bracket_rank"]
 
 
-def _det_at(basis, values: dict, parameters: dict) -> float:
-    point = {q: values[q] for q in basis.q if q in values}
-    if len(point) < basis.n:
+def _psi_function(model, basis):
+    """Ψ(q; parameters) as a cached numerical function (for the end-point and along-the-path checks)."""
+    def build():
+        params = [p for p in model.system.parameters if p in set(basis.parameters)] or list(basis.parameters)
+        f = sp.lambdify([list(basis.q), list(basis.parameters)], basis.Psi, modules="numpy")
+        return f, params
+
+    return model._cached(("Psi", id(basis)), build)
+
+
+def _conditioning(tp, values: dict) -> float:
+    """Smallest over largest singular value of Ψ at the coordinates in ``values`` (nan if not all given)."""
+    basis = tp.system.basis
+    if any(q not in values for q in basis.q):
         return float("nan")
-    subs = {**point, **{p: v for p, v in parameters.items() if p in set(basis.parameters)}}
+    f, _ = _psi_function(tp.model, basis)
+    pv = [tp.cp.parameters.get(p, 0.0) for p in basis.parameters]
     try:
-        M = np.array(basis.Psi.subs(subs).evalf(), dtype=float)
-    except (TypeError, ValueError):
-        return float("nan")
+        with np.errstate(all="ignore"):
+            M = np.array(f([values[q] for q in basis.q], pv), dtype=float)
+    except (TypeError, ValueError, ZeroDivisionError):
+        return 0.0
+    if not np.all(np.isfinite(M)):
+        return 0.0
     s = np.linalg.svd(M, compute_uv=False)
     return float(s[-1] / s[0]) if s[0] > 0 else 0.0
 
@@ -95,7 +110,7 @@ def precheck(tp) -> None:
     if basis is None:
         return
     for which, values in (("start", tp.start), ("end", tp.end)):
-        c = _det_at(basis, values, tp.cp.parameters)
+        c = _conditioning(tp, values)
         if np.isfinite(c) and c < 1e-10:
             point = ", ".join(f"{q} = {values[q]:g}" for q in basis.q)
             raise SingularError(
@@ -105,7 +120,8 @@ def precheck(tp) -> None:
                 "that are regular there."
             )
     if system.multipliers and system.kind in ("kinematic", "dynamic") and basis.m:
-        r = bracket_rank(basis, tp.cp.parameters)
+        key = ("bracket_rank", tuple(sorted((str(k), v) for k, v in tp.cp.parameters.items())))
+        r = tp.model._cached(key, lambda: bracket_rank(basis, tp.cp.parameters))
         if r < basis.n:
             raise SingularError(
                 f"the constraints are not completely nonholonomic: the admissible vector fields and all their "
@@ -139,8 +155,7 @@ def explain(tp, search) -> str:
             if a.V is None or not np.all(np.isfinite(a.V)):
                 continue
             for j in range(a.V.shape[1]):
-                worst = min(worst, _det_at(basis, dict(zip([system.states[i] for i in qrows], a.V[qrows, j])),
-                                           tp.cp.parameters))
+                worst = min(worst, _conditioning(tp, dict(zip([system.states[i] for i in qrows], a.V[qrows, j]))))
         if np.isfinite(worst) and worst < 1e-6:
             causes.append(f"the path passes near a chart singularity (Ψ's singular values reach a ratio of {worst:.1e}): "
                           "use coordinates that are regular along the motion, or a guess that avoids the singular set")

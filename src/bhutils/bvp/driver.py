@@ -7,6 +7,7 @@ import warnings
 
 from ..errors import BHError, ConvergenceError
 from ..solution import FLAGS, Solution
+from . import representatives
 from .diagnosis import explain, precheck
 from .model import TwoPoint, compile
 from .options import SolveOptions
@@ -79,20 +80,11 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
     opts = SolveOptions.from_call(options, method=method, starts=starts, **kwargs)
     cp = compile(problem, parameters)
     tp = TwoPoint.build(cp, T, start, end)
-    precheck(tp)
-    if opts.method == "direct":
-        sol = _solve_direct(tp, guess, opts)
-    elif opts.method == "solve_bvp":
-        sol = solve_scipy(tp, guess, opts)
+    ends = representatives.candidates(tp, opts)
+    if len(ends) == 1:
+        sol = _solve_point(tp, guess, opts)
     else:
-        seeds, note = plan(tp, guess, opts)
-        search = Search(tp, opts)
-        for seed, use_continuation in seeds:
-            search.run(seed, use_continuation)
-        sol = search.result()
-        sol.info["seeding"] = note
-        if not sol.converged:
-            sol.reason = explain(tp, search)
+        sol = representatives.search(tp, ends, lambda tp_: _solve_point(tp_, guess, opts), opts)
     sol.info["time"] = time.perf_counter() - t_begin
     sol.info["options"] = opts.given()
     if not sol.converged and opts.raise_on_failure:
@@ -100,6 +92,23 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
     serious = [f for f in sol.flags if f in ("costlier-than-seed", "possibly-abnormal")]
     if sol.converged and serious:
         warnings.warn("; ".join(f"{f}: {FLAGS[f]}" for f in serious), SolutionWarning, stacklevel=2)
+    return sol
+
+
+def _solve_point(tp, guess, opts) -> Solution:
+    """One two-point problem (one end point), by the chosen method; never raises for a failed solve."""
+    precheck(tp)
+    if opts.method == "direct":
+        return _solve_direct(tp, guess, opts)
+    if opts.method == "solve_bvp":
+        return solve_scipy(tp, guess, opts)
+    seeds, note = plan(tp, guess, opts)
+    search = Search(tp, opts)
+    search.refine_all(seeds)
+    sol = search.result()
+    sol.info["seeding"] = note
+    if not sol.converged:
+        sol.reason = explain(tp, search)
     return sol
 
 

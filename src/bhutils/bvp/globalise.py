@@ -59,12 +59,14 @@ class Attempt:
     verification: dict | None = None
 
     def __repr__(self):
-        return (f"Attempt({getattr(self.seed, 'label', self.seed)!r}, ok={self.ok}, cost={self.cost:.12g}, "
+        label = self.seed.label if hasattr(self.seed, "label") else type(self.seed).__name__
+        return (f"Attempt({label!r}, ok={self.ok}, cost={self.cost:.12g}, "
                 f"M={self.M}, K={self.K}, reason={self.reason!r})")
 
     def log(self) -> dict:
         """A plain summary for ``Solution.info["attempts"]``."""
-        return {"seed": getattr(self.seed, "label", str(self.seed)), "ok": self.ok,
+        label = self.seed.label if hasattr(self.seed, "label") else repr(type(self.seed))
+        return {"seed": label, "ok": self.ok,
                 "cost": self.cost if self.ok else None, "strategy": self.strategy,
                 "iterations": self.iterations, "reason": self.reason, "segments": self.M,
                 "steps_per_segment": self.K, "escalations": list(self.escalations)}

@@ -69,6 +69,10 @@ class SolveOptions:
         Initial mesh of ``method="solve_bvp"``.
     intervals : int or None
         Grid of ``method="direct"`` (default 20).
+    representatives : bool or None
+        Search the representatives of the end configuration when the basis
+        declares angles or chart equivalences (None: when declared; False: the
+        end point as a chart point only; see :mod:`bhutils.bvp.representatives`).
     """
 
     method: str = "indirect"
@@ -91,6 +95,7 @@ class SolveOptions:
     verbose: bool = False
     nodes: int = 41
     intervals: int | None = None
+    representatives: bool | None = None
 
     def __post_init__(self):
         check_choice(self.method, "method", METHODS)
@@ -118,6 +123,8 @@ class SolveOptions:
         if self.segments * self.steps + 1 > self.max_nodes:
             raise BHError(f"segments × steps + 1 = {self.segments * self.steps + 1} exceeds max_nodes = "
                           f"{self.max_nodes}; lower segments or steps, or raise max_nodes")
+        if self.representatives not in (None, True, False):
+            raise BHError(f"representatives must be None, True or False; got {self.representatives!r}")
         if self.max_segments < self.segments:
             object.__setattr__(self, "max_segments", self.segments)
 

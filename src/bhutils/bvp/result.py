@@ -139,7 +139,7 @@ def build_solution(problem, T, start, end, t, x, *, parameters=None, solver_succ
         checks += vchecks
     else:
         sol.attempt_cost = float(cost) if cost is not None else float("nan")
-        sol.verification["method"] = "boundary values only (not verified by re-integration)"
-        if verify_solution:
-            checks.append(Check("finite states", float("inf"), 0.0, 3))
+        sol.verification["method"] = "not verified by re-integration (boundary values only)"
+        checks.append(Check("independent verification", float("inf"), 0.0, 3,
+                            "not run" if not verify_solution else "the states are not finite"))
     return finalize(sol, checks, solver_message=message)

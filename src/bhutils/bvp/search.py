@@ -1,26 +1,32 @@
-"""The seed loop: every seed through globalisation and verification, escalating failures; the cheapest wins.
+"""The seed loop: seeds to extremals, extremals to one verified minimum.
 
-:class:`Search` keeps the attempts of one two-point problem.  For each seed
-(in the fixed order of :func:`plan`) it
+:class:`Search` keeps the attempts of one two-point problem.
 
-1. refines the seed to a converged extremal (:func:`.globalise.refine`);
-2. assembles and verifies a Solution from it (:func:`.result.build_solution`);
-3. escalates a seed whose Newton run or verification failed: the seed's own
-   finer version (a 4× finer collocation), then twice the segments and a
-   doubled mesh, then — for collocation seeds — the random seed of the same
-   index with endpoint continuation;
-4. skips a seed that reproduces an earlier seed's collocation minimum.
+1. **Refine** (:meth:`Search.refine_all`).  Seeds are taken in the order of
+   their own cost estimate (collocation seeds, cheapest first; the others in
+   index order) through the globalisation (:func:`.globalise.refine`).  A seed
+   whose Newton run fails escalates: its own finer version (a 4× finer
+   collocation), then the random seed of the same index with endpoint
+   continuation.  A seed that reproduces an earlier collocation minimum is not
+   refined again, and a collocation seed whose cost exceeds the best extremal
+   found so far by more than the collocation's observed error (at least 10 %)
+   is recorded but not refined: a local minimum of the coarse NLP that much
+   costlier cannot hold the cheapest extremal.
+2. **Verify** (:meth:`Search.result`).  Converged attempts are verified
+   cheapest first (:mod:`.verification`), a failure escalating to twice the
+   segments and steps; the first that passes is the result.  The costlier
+   extremals are listed in ``Solution.extremals`` without a verification of
+   their own (``"verified": False``).
 
-What happens to seed i depends on seed i only, so ``starts=k+1`` finds every
-extremal ``starts=k`` finds.  :meth:`Search.result` returns the cheapest
-verified extremal, lists the distinct ones, and flags a minimum that no
-second seed confirmed.
+Adding seeds can only add converged attempts, and the cheapest verified one is
+returned, so ``starts=k+1`` never returns a costlier extremal than ``starts=k``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..solution import finalize
 from . import seeding
 from .globalise import Attempt, refine
 from .options import DEFAULT_STARTS
@@ -28,20 +34,27 @@ from .result import build_solution, trajectory
 
 __all__ = ["Search", "plan"]
 
+#: A collocation seed costlier than the best extremal by more than this (or the observed error) is not refined.
+SKIP_MARGIN = 0.10
+
 
 def plan(tp, guess, opts) -> tuple[list, str]:
     """The seeds of a solve, in order, as (seed, use_continuation) pairs, and a note on where they came from."""
     k = opts.starts if opts.starts is not None else (1 if guess is not None else DEFAULT_STARTS)
     if guess is not None:
-        user = seeding.from_guess(tp, guess)
-        out = [(user, True)]
+        guesses = guess if isinstance(guess, list) else [guess]
+        out = [(seeding.from_guess(tp, g), True) for g in guesses]
+        for s_, (seed, _) in zip(range(len(out)), out):
+            seed.index, seed.label = s_, seed.label + (f" {s_}" if len(out) > 1 else "")
+        user = out[0][0]
         rng = np.random.default_rng([opts.seed, 7])
-        for i in range(1, k):
+        for i in range(len(out), k):
             waves = np.array([np.sin(j * np.pi * user.t / tp.T) / j for j in (1, 2, 3)])  # (3, grid)
             noise = rng.standard_normal((tp.n, 3)) @ waves
             X = user.X + 0.1 * opts.amplitude * noise * (1.0 + np.max(np.abs(user.X), axis=1, keepdims=True))
             out.append((seeding.Seed(label=f"guess + perturbation {i}", kind="guess", t=user.t, X=X, index=i), True))
-        return out, "the user's guess" + (f" and {k - 1} perturbations of it" if k > 1 else "")
+        return out, "the user's guess" + ("es" if len(guesses) > 1 else "") + \
+            (f" and {k - len(guesses)} perturbations" if k > len(guesses) else "")
     seeds, note = [], "random smooth seeds"
     if opts.seeding == "collocation":
         seeds, note = seeding.collocation_seeds(tp, k, seed=opts.seed, intervals=opts.collocation_intervals,
@@ -51,6 +64,8 @@ def plan(tp, guess, opts) -> tuple[list, str]:
         s = seeds[i] if i < len(seeds) else None
         out.append((s, False) if s is not None else
                    (seeding.random_seed(tp, i, seed=opts.seed, amplitude=opts.amplitude), True))
+    # Cheapest collocation minimum first: it usually holds the answer, and it sets the bar for the others.
+    out.sort(key=lambda sc: (sc[0].cost is None, sc[0].cost if sc[0].cost is not None else 0.0, sc[0].index))
     return out, note
 
 
@@ -60,19 +75,33 @@ class Search:
     def __init__(self, tp, opts):
         self.tp, self.opts = tp, opts
         self.attempts: list[Attempt] = []
-        self.found: list = []  # (Solution, attempt)
         self.singular = 0
+        self._margin = SKIP_MARGIN
+
+    # ------------------------------------------------------------------ stage 1: seeds → extremals
+    def refine_all(self, seeds) -> None:
+        for seed, use_continuation in seeds:
+            self.run(seed, use_continuation)
 
     def run(self, seed, use_continuation: bool) -> None:
-        """Take one seed through refinement, verification and escalation; record what happened."""
+        """Take one seed through refinement and its escalations; record the attempt."""
         tp, opts = self.tp, self.opts
         twin = self._twin(seed)
         if twin is not None:
-            self.attempts.append(Attempt(seed=seed, V=twin.V, M=twin.M, K=twin.K, ok=twin.ok, cost=twin.cost,
-                                         reason=twin.reason, strategy=f"same collocation minimum as {twin.seed.label}"))
+            self.attempts.append(Attempt(seed=seed, V=twin.V, M=twin.M, K=twin.K, ok=False, cost=twin.cost,
+                                         reason="", strategy=f"same collocation minimum as {twin.seed.label}"))
+            self._report(None, "same collocation minimum as an earlier seed")
+            return
+        best = self._best_cost()
+        if seed.kind == "collocation" and seed.cost is not None and best is not None and \
+                seed.cost > best * (1 + self._margin) + 1e-12:
+            self.attempts.append(Attempt(seed=seed, V=np.zeros((tp.n, 1)), M=0, K=0, ok=False,
+                                         strategy=f"not refined: its collocation cost {seed.cost:.6g} exceeds the best "
+                                                  f"extremal {best:.6g} by more than {100 * self._margin:.0f} %"))
+            self._report(None, "not refined (costlier collocation minimum)")
             return
         rng = np.random.default_rng([opts.seed, 101, seed.index])
-        att, sol = self._try(seed, use_continuation, rng)
+        att = self._refine(seed, use_continuation, rng)
         if att.singular:
             self.singular += 1
             if opts.on_singular == "raise":
@@ -80,31 +109,46 @@ class Search:
 
                 raise SingularError(f"{att.reason} (seed: {seed.label}); pass on_singular='perturb' to perturb it")
         for retry in range(1, 4):  # a singular start: the same seed with its coordinates perturbed smoothly
-            if sol is not None or not att.singular:
+            if att.ok or not att.singular:
                 break
             again = seeding.perturbed(tp, seed, retry, amplitude=opts.amplitude, base=opts.seed)
-            att, sol = self._try(again, use_continuation, rng, att)
+            att = self._refine(again, use_continuation, rng, att)
             att.strategy = "perturbed seed after a singular start; " + att.strategy
-        if sol is None and seed.refine is not None:
-            finer = seed.refine()
-            if finer is not None:
-                att, sol = self._try(finer, False, rng, att)
-        if sol is None and seed.kind == "collocation":
-            att, sol = self._try(seeding.random_seed(tp, seed.index, seed=opts.seed, amplitude=opts.amplitude),
-                                 True, rng, att)
+        for make, continuation in self._fallbacks(seed):
+            if att.ok:
+                break
+            other = make()
+            if other is not None:
+                att = self._refine(other, continuation, rng, att)
+        if att.ok and seed.kind == "collocation" and seed.cost is not None and att.seed is seed:
+            # The coarse collocation's observed error widens the skip margin for the other seeds.
+            self._margin = max(self._margin, 3 * abs(att.cost - seed.cost) / max(abs(att.cost), 1e-300))
         self.attempts.append(att)
-        if sol is not None:
-            self.found.append((sol, att))
-        if opts.report:
-            opts.report(len(self.attempts) - 1, opts.starts or DEFAULT_STARTS,
-                        sol.cost if sol is not None else None, att.reason)
+        self._report(att.cost if att.ok else None, att.reason)
 
-    def _try(self, seed, use_continuation, rng, previous: Attempt | None = None):
-        """(attempt, verified Solution or None) from one seed; the escalations of ``previous`` are kept."""
+    def _fallbacks(self, seed) -> list:
+        """(seed factory, use_continuation) to try, in order, when a seed fails."""
+        tp, opts = self.tp, self.opts
+        out = []
+        if seed.refine is not None:
+            out.append((seed.refine, False))
+        if seed.kind == "collocation":
+            out.append((lambda: seeding.random_seed(tp, seed.index, seed=opts.seed, amplitude=opts.amplitude), True))
+        return out
+
+    def _refine(self, seed, use_continuation, rng, previous: Attempt | None = None) -> Attempt:
         att = refine(self.tp, seed, self.opts, rng, use_continuation=use_continuation)
         if previous is not None:
             att.escalations = previous.escalations + [f"{previous.seed.label}: {previous.reason}"] + att.escalations
-        return self._verified(att)
+        return att
+
+    def _report(self, cost, message):
+        if self.opts.report:
+            self.opts.report(len(self.attempts) - 1, self.opts.starts or DEFAULT_STARTS, cost, message)
+
+    def _best_cost(self):
+        costs = [a.cost for a in self.attempts if a.ok]
+        return min(costs) if costs else None
 
     def _twin(self, seed):
         """An earlier attempt from the same collocation minimum, if any."""
@@ -112,12 +156,13 @@ class Search:
             return None
         for a in self.attempts:
             s = a.seed
-            if getattr(s, "kind", None) == "collocation" and s.cost is not None and \
+            if getattr(s, "kind", None) == "collocation" and s.cost is not None and a.ok and \
                     abs(s.cost - seed.cost) <= 1e-6 * (1 + abs(seed.cost)) and s.X.shape == seed.X.shape and \
                     np.max(np.abs(s.X - seed.X) / (1 + np.abs(s.X))) < 1e-3:
                 return a
         return None
 
+    # ------------------------------------------------------------------ stage 2: extremals → one verified
     def _verified(self, att: Attempt):
         """(attempt, verified Solution or None); a failed verification escalates to 2× segments and steps."""
         tp, opts = self.tp, self.opts
@@ -151,36 +196,40 @@ class Search:
 
     def result(self):
         """The cheapest verified extremal (or the best failed attempt), with the distinct extremals listed."""
-        good = sorted(self.found, key=lambda sa: sa[0].cost)
-        distinct = []
-        for sol, att in good:
-            if not any(abs(sol.cost - d.cost) <= 1e-7 * (1 + abs(d.cost)) and _distance(sol, d) < 1e-4
-                       for d, _ in distinct):
-                distinct.append((sol, att))
-        if distinct:
-            best, batt = distinct[0]
-            same = [a for s, a in good if abs(s.cost - best.cost) <= 1e-7 * (1 + abs(best.cost))]
-            if len(same) < 2:
+        order = sorted((i for i, a in enumerate(self.attempts) if a.ok), key=lambda i: self.attempts[i].cost)
+        best, best_i = None, None
+        for i in order:
+            att, sol = self._verified(self.attempts[i])
+            self.attempts[i] = att
+            if sol is not None:
+                best, best_i = sol, i
+                break
+        if best is None:
+            failed = min(self.attempts, key=lambda a: a.residual if np.isfinite(a.residual) else np.inf)
+            best = self._solution(failed, verify=failed.ok and failed.M > 0) if failed.M else None
+            if best is None:
+                raise RuntimeError("no attempt to report")  # pragma: no cover - every seed makes an attempt
+            best.solver_success = False
+            finalize(best, best.checks, solver_message=failed.reason or best.reason)
+        good = [a for a in self.attempts if a.ok]
+        if best.converged:
+            same = [a for a in good if abs(a.cost - best.attempt_cost) <= 1e-7 * (1 + abs(best.attempt_cost))]
+            twins = [a for a in self.attempts if a.strategy.startswith("same collocation minimum")
+                     and abs(a.cost - best.attempt_cost) <= 1e-7 * (1 + abs(best.attempt_cost))]
+            if len(same) + len(twins) < 2:
                 best.flags = sorted(set(best.flags) | {"not-confirmed-minimum"})
+            batt = self.attempts[best_i]
             if batt.seed.kind == "collocation" and batt.seed.cost is not None and \
                     best.cost > 1.05 * batt.seed.cost + 1e-6 * (1 + abs(batt.seed.cost)):
                 best.flags = sorted(set(best.flags) | {"costlier-than-seed"})
-        else:
-            failed = min(self.attempts, key=lambda a: a.residual if np.isfinite(a.residual) else np.inf)
-            best = self._solution(failed, verify=failed.ok)
-            best.solver_success = False
-            from ..solution import finalize
-
-            finalize(best, best.checks, solver_message=failed.reason or best.reason)
-        best.extremals = [{"cost": s.cost, "seed": a.seed.label, "solution": s} for s, a in distinct]
+        distinct = []
+        for a in sorted(good, key=lambda a: a.cost):
+            if not any(abs(a.cost - d.cost) <= 1e-7 * (1 + abs(d.cost)) for d in distinct):
+                distinct.append(a)
+        chosen = self.attempts[best_i] if best_i is not None else None
+        best.extremals = [{"cost": a.cost, "seed": a.seed.label, "verified": a is chosen,
+                           "solution": best if a is chosen else self._solution(a, verify=False)} for a in distinct]
         best.info.update(seeds=len(self.attempts), converged_seeds=len(good), singular_starts=self.singular,
                          attempts=[a.log() for a in self.attempts],
-                         iterations=sum(a.iterations for a in self.attempts),
-                         distinct_extremals=len(distinct), seeding=getattr(plan, "note", ""))
+                         iterations=sum(a.iterations for a in self.attempts), distinct_extremals=len(distinct))
         return best
-
-
-def _distance(a, b) -> float:
-    tq = np.linspace(0.0, a.T, 33)
-    xa, xb = np.asarray(a.sol(tq)), np.asarray(b.sol(tq))
-    return float(np.max(np.abs(xa - xb) / (1.0 + np.abs(xa) + np.abs(xb))))
