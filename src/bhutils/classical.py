@@ -10,23 +10,30 @@ coordinates so that it can be solved and compared with the same tools.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
+import numpy as np
 import sympy as sp
 from sympy.printing.conventions import split_super_sub
 
 from .basis import QuasiBasis, identically_singular
-from .errors import CostError, ShapeError, SingularError, SymbolError
-from .optimal import kinematic_cost
-from .system import ControlProblem, FirstOrderSystem
+from .errors import BHError, CostError, ShapeError, SingularError, SymbolError
+from .optimal import _simplify, dynamic_cost, kinematic_cost
+from .system import ControlProblem, FirstOrderSystem, symbol_name
 
 __all__ = [
     "lagrange_dalembert",
     "kinematic_lagrange_multipliers",
     "kinematic_pmp",
     "vakonomic",
+    "dynamic_pmp",
+    "FormMap",
+    "pmp_theorem2_map",
+    "euler_poisson_map",
     "dynamic_classical",
+    "ordinary_boundary",
 ]
 
 
@@ -193,6 +200,22 @@ def vakonomic(basis: QuasiBasis, lagrangian) -> FirstOrderSystem:
                                          ControlProblem("kinematic", basis, L))
 
 
+
+def _solve_stationarity(basis: QuasiBasis, stationarity, w, hessian, who: str) -> dict:
+    """Solve ∂H/∂w = 0 for the controls w (one linear solve when the cost is quadratic in w)."""
+    if not (hessian.free_symbols & set(w)):
+        J = sp.Matrix(stationarity).jacobian(w)
+        w0 = sp.Matrix(stationarity).subs({v: 0 for v in w})
+        sol = [dict(zip(w, J.LUsolve(-w0)))]
+    else:
+        sol = sp.solve(stationarity, list(w), dict=True)
+    if len(sol) != 1 or set(sol[0]) != set(w):
+        raise CostError(
+            f"∂H/∂w = 0 does not determine the controls uniquely ({len(sol)} solutions found); "
+            f"{who} needs an explicit w(q, p)"
+        )
+    return {v: basis.simplify(sol[0][v]) for v in w}
+
 def kinematic_pmp(basis: QuasiBasis, cost) -> FirstOrderSystem:
     """Pontryagin's maximum principle for the kinematic problem, normal extremals ("2n").
 
@@ -225,19 +248,7 @@ def kinematic_pmp(basis: QuasiBasis, cost) -> FirstOrderSystem:
         )
     P = sp.Matrix(p)
     stationarity = [(X[:, k].T * P)[0] - sp.diff(C, w[k]) for k in range(n - m)]
-    if not (Hw.free_symbols & set(w)):
-        # C quadratic in w: one linear solve.
-        J = sp.Matrix(stationarity).jacobian(w)
-        w0 = sp.Matrix(stationarity).subs({v: 0 for v in w})
-        sol = [dict(zip(w, J.LUsolve(-w0)))]
-    else:
-        sol = sp.solve(stationarity, list(w), dict=True)
-    if len(sol) != 1 or set(sol[0]) != set(w):
-        raise CostError(
-            f"∂H/∂w = 0 does not determine the controls uniquely ({len(sol)} solutions found); "
-            "kinematic_pmp needs an explicit w(q, p)"
-        )
-    wsol = {v: basis.simplify(sol[0][v]) for v in w}
+    wsol = _solve_stationarity(basis, stationarity, w, Hw, "kinematic_pmp")
     Hamiltonian = (P.T * X * sp.Matrix(w))[0] - C
     qdot = [basis.simplify(e.subs(wsol)) for e in X * sp.Matrix(w)]
     pdot = [basis.simplify(-sp.diff(Hamiltonian, c).subs(wsol)) for c in q]
@@ -260,6 +271,374 @@ def kinematic_pmp(basis: QuasiBasis, cost) -> FirstOrderSystem:
     )
 
 
+def dynamic_pmp(basis: QuasiBasis, lagrangian, cost, *, parameters: Sequence[sp.Symbol] = ()) -> FirstOrderSystem:
+    """Pontryagin's maximum principle for the dynamic problem on the minimal state (q, u^I) ("4n − 2m").
+
+    The problem of §5.1 as an optimal-control problem on the constraint
+    manifold: states (q, u^I), dynamics q̇ = Φ_I u^I (eq. 24) and u̇^I = a^I,
+    controls the free quasi-accelerations a^I (equivalently the free
+    quasi-forces Q_I = M_IJ a^J + h_I of eq. 5, an invertible map), running
+    cost C(q, u^I, a^I) (:func:`~bhutils.optimal.dynamic_cost`).  With the
+    normal Hamiltonian (the sign convention of :func:`kinematic_pmp`)
+
+        H = p_q·Φ_I u^I + p_u·a − C(q, u, a),
+
+    ∂H/∂a = 0 reads p_u = ∂C/∂a and is solved for a(q, u, p_u) (this needs
+    ∂²C/∂a² invertible, Theorem 2's Hessian); then q̇ = ∂H/∂p_q, u̇ = ∂H/∂p_u,
+    ṗ_q = −∂H/∂q, ṗ_u = −∂H/∂u.  States (q, u^I, p_q, p_u): n + (n − m) + n +
+    (n − m) = 4n − 2m, the count of Theorem 2.  :func:`pmp_theorem2_map` proves
+    that the two systems are the same vector field in different coordinates.
+
+    Returns
+    -------
+    FirstOrderSystem
+        ``fixed_start`` = ``fixed_end`` = (q, u^I), as Theorem 2; ``costates`` =
+        (p_q, p_u); ``controls`` maps "Q_<label>" to Q_I(q, u, a(q, u, p_u))
+        (with no Lagrangian: "a_<label>" to a(q, u, p_u)); ``cost`` is C at the
+        optimal control, ``hamiltonian`` is H with a as symbols, ``hessian`` ∂²C/∂a².
+
+    Raises
+    ------
+    CostError
+        Bad cost dependence (see :func:`~bhutils.optimal.dynamic_cost`), C not
+        strictly convex in a, or ∂H/∂a = 0 without a unique solution.
+    SingularError
+        The forces cannot be solved for (Lagrangian not regular).
+    """
+    params = tuple(parameters)
+    C, Qf = dynamic_cost(basis, lagrangian, cost, parameters=params)
+    n, m = basis.n, basis.m
+    if n == m:
+        raise CostError("there are no free quasi-velocities (m = n), so no controls")
+    q, uf, af = basis.q, basis.u_free, basis.a[m:]
+    p_q = tuple(sp.Symbol(f"p_{c.name}") for c in q)
+    p_u = tuple(sp.Symbol(f"p_{u.name}") for u in uf)
+    clash = set(p_q + p_u) & basis.allowed_symbols(params, uf, af)
+    if clash:
+        raise SymbolError(f"costate names clash with coordinates or parameters: {sorted(map(str, clash))}")
+    Ha = sp.hessian(C, af)
+    if identically_singular(Ha):
+        raise CostError(
+            "the cost is not strictly convex in the quasi-accelerations: ∂²C/∂a² is singular, so "
+            "∂H/∂a = 0 cannot be solved for the controls a"
+        )
+    X = basis.Phi[:, m:]
+    qdot = list(basis.kinematics)
+    stationarity = [p_u[k] - sp.diff(C, af[k]) for k in range(n - m)]
+    asol = _solve_stationarity(basis, stationarity, af, Ha, "dynamic_pmp")
+    Hamiltonian = (sp.Matrix(p_q).T * X * sp.Matrix(uf))[0] + sum(pk * ak for pk, ak in zip(p_u, af)) - C
+    # ∂H/∂a = 0 at a(q, u, p_u), so the partials of H at fixed a are those of the maximised H.
+    pqdot = [_simplify(basis, -sp.diff(Hamiltonian, c).subs(asol)) for c in q]
+    pudot = [_simplify(basis, -sp.diff(Hamiltonian, v).subs(asol)) for v in uf]
+    if Qf is None:
+        controls = {str(a): asol[a] for a in af}
+    else:
+        controls = {str(basis.Q[I]): _simplify(basis, Qf[k].subs(asol)) for k, I in enumerate(basis.free)}
+    allp = tuple(basis.parameters) + tuple(p for p in params if p not in basis.parameters)
+    return FirstOrderSystem(
+        states=tuple(q) + tuple(uf) + p_q + p_u,
+        rhs=sp.Matrix(qdot + [asol[a] for a in af] + pqdot + pudot),
+        parameters=allp,
+        name="dynamic optimal control, Pontryagin maximum principle on (q, u) (normal extremals)",
+        fixed_start=tuple(q) + tuple(uf),
+        fixed_end=tuple(q) + tuple(uf),
+        controls=controls,
+        cost=_simplify(basis, C.subs(asol)),
+        coordinates=tuple(q),
+        formulation="dynamic-pmp",
+        count_formula="4n-2m",
+        basis=basis,
+        problem=ControlProblem("dynamic", basis, cost, lagrangian, params),
+        costates=p_q + p_u,
+        hessian=Ha,
+        hamiltonian=Hamiltonian,
+    )
+
+
+@dataclass(frozen=True)
+class FormMap:
+    """A change of variables between two formulations of one optimal-control problem.
+
+    ``forward`` expresses each state of ``target`` in the states of ``source``
+    (a map φ), ``backward`` each state of ``source`` in those of ``target``.
+    The claim that both systems have the same extremals is the pair of checks
+    :meth:`inverse_residual` (the maps are inverse on the image of φ) and
+    :meth:`vector_field_residual` (φ carries the source flow onto the target
+    flow).  Built by :func:`pmp_theorem2_map` and :func:`euler_poisson_map`.
+
+    Attributes
+    ----------
+    source, target : FirstOrderSystem
+    forward : dict
+        Target state → expression in the source states (and parameters).
+    backward : dict
+        Source state → expression in the target states (and parameters).
+    """
+
+    source: FirstOrderSystem
+    target: FirstOrderSystem
+    forward: dict
+    backward: dict
+
+    def _simplify(self, expr):
+        return _simplify(self.source.basis, expr)
+
+    def inverse_residual(self) -> sp.Matrix:
+        """(backward ∘ forward)(x) − x on the source states, simplified (zero: the maps are inverse)."""
+        back = [sp.sympify(self.backward[s]).subs(self.forward, simultaneous=True) for s in self.source.states]
+        return sp.Matrix([self._simplify(b - s) for b, s in zip(back, self.source.states)])
+
+    def _pushed(self, rows=None):
+        """(target rows, their residual expressions before simplification)."""
+        T, phi = self.target, self.forward
+        xdot = [self.source.time_derivative(phi[s]) for s in T.states]
+        if T.mass is None:
+            rows = range(T.size) if rows is None else rows
+            return rows, [T.rhs[i].subs(phi, simultaneous=True) - xdot[i] for i in rows]
+        if T.algebraic:
+            raise BHError("vector_field_residual needs a target whose mass-matrix unknowns are all ẋ")
+        rows = range(T.count) if rows is None else rows
+        M = T.mass.subs(phi, simultaneous=True)
+        r = T.rhs.subs(phi, simultaneous=True)
+        return rows, [sum((M[i, j] * xdot[j] for j in range(T.size) if M[i, j] != 0), sp.Integer(0)) - r[i]
+                      for i in rows]
+
+    def vector_field_residual(self, states=None) -> sp.Matrix:
+        """f_target(φ(x)) − Dφ(x)·f_source(x), simplified: zero iff φ carries one flow onto the other.
+
+        Dφ·f_source is the time derivative of φ along the source system.  For a
+        mass-matrix target M ẋ = r the residual is M(φ)·Dφ f_source − r(φ).
+        ``states`` restricts the check to the rows of some target states.
+        """
+        rows = None if states is None else [self.target.states.index(s) for s in states]
+        _, res = self._pushed(rows)
+        return sp.Matrix([self._simplify(e) for e in res])
+
+    def residual_at(self, point, parameters=None) -> np.ndarray:
+        """The unsimplified :meth:`vector_field_residual` at one numerical source point, in 30 digits.
+
+        For systems whose symbolic residual is too large to simplify, this
+        checks the identity at (random) points instead.
+        """
+        values = {**_by_symbol(self.source.parameters, parameters, "the map"),
+                  **_by_symbol(self.source.states, point, "the point")}
+        _, res = self._pushed()
+        return np.array([float(sp.sympify(e).subs(values).evalf(30)) for e in res])
+
+    def apply(self, x, parameters=None) -> np.ndarray:
+        """Numbers: source states x (shape (n_source,) or (n_source, k)) → target states."""
+        return _lambdify_map(self.source, self.target, self.forward, x, parameters)
+
+    def apply_inverse(self, y, parameters=None) -> np.ndarray:
+        """Numbers: target states y → source states."""
+        return _lambdify_map(self.target, self.source, self.backward, y, parameters)
+
+    def guess(self, solution, k: int = 401):
+        """A (t, states) guess for the other system from a converged :class:`~bhutils.Solution` of either."""
+        t = np.linspace(0.0, solution.T, k)
+        states = tuple(solution.states)
+        if states == tuple(self.source.states):
+            return t, self.apply(solution.sol(t), solution.parameters)
+        if states == tuple(self.target.states):
+            return t, self.apply_inverse(solution.sol(t), solution.parameters)
+        raise ShapeError(f"the solution's states {tuple(map(str, states))} are those of neither "
+                         f"{self.source.name!r} nor {self.target.name!r}")
+
+
+def _by_symbol(symbols, values, what) -> dict:
+    byname = {symbol_name(k): v for k, v in dict(values or {}).items()}
+    missing = [s for s in symbols if symbol_name(s) not in byname]
+    if missing:
+        raise SymbolError(f"{what} needs numbers for {sorted(map(str, missing))}")
+    return {s: byname[symbol_name(s)] for s in symbols}
+
+
+def _lambdify_map(src, dst, mapping, x, parameters):
+    sub = _by_symbol(src.parameters, parameters, "the map")
+    exprs = [sp.sympify(mapping[s]).subs(sub) for s in dst.states]
+    x = np.asarray(x, dtype=float)
+    out = sp.lambdify(src.states, exprs, modules="numpy", cse=True)(*x)
+    return np.array([np.broadcast_to(np.asarray(o, dtype=float), x.shape[1:]) for o in out])
+
+
+def _same_problem(a: FirstOrderSystem, b: FirstOrderSystem) -> None:
+    pa, pb = a.problem, b.problem
+    if pa is None or pb is None or a.basis is not b.basis or pa.cost != pb.cost or pa.lagrangian != pb.lagrangian:
+        raise BHError(f"{a.name!r} and {b.name!r} are not built from the same basis, Lagrangian and cost")
+
+
+def _companion(theorem2: FirstOrderSystem, builder) -> FirstOrderSystem:
+    prob = theorem2.problem
+    other = builder(prob.basis, prob.lagrangian, prob.cost, parameters=prob.parameters)
+    values = {k: v for k, v in prob.values.items() if k in other.parameters}
+    return other.subs(values) if values else other
+
+
+def _check_theorem2(theorem2: FirstOrderSystem) -> None:
+    if theorem2.formulation != "dynamic-boltzmann-hamel":
+        raise BHError(f"the first system must come from dynamic_optimal_control (Theorem 2); "
+                      f"got formulation {theorem2.formulation!r}")
+
+
+def pmp_theorem2_map(theorem2: FirstOrderSystem, pmp: FirstOrderSystem | None = None) -> FormMap:
+    """Theorem 2's (q, u, a, ȷ, μ) ↔ the dynamic Pontryagin states (q, u, p_q, p_u) (:func:`dynamic_pmp`).
+
+    With P = (μ_σ, κ_I) (κ of eq. 12) and the convention H = p·f − C of
+    :func:`dynamic_pmp`, the forward map is
+
+        p_q = Ψᵀ (μ, κ)   (i.e. p_q·Φ_σ = μ_σ, p_q·Φ_I = κ_I),   p_u = ∂C/∂a,
+
+    and the backward map recovers a from ∂C/∂a = p_u, ȷ = ȧ as the derivative of
+    a(q, u, p_u) along the Pontryagin flow (ṗ_u = ∂C/∂u − κ, so this is eq. 12
+    solved for ȷ) and μ_σ = p_q·Φ_σ.  (With the other common convention,
+    H = C + p·f minimised, every costate changes sign: p_u = −∂C/∂a,
+    μ_σ = −p_q·Φ_σ.)  ``vector_field_residual()`` = 0 and ``inverse_residual()`` = 0
+    prove that Theorem 2 is the minimum principle on (q, u^I) written in the
+    variables (a, ȷ, μ) instead of the costates.
+
+    Parameters
+    ----------
+    theorem2 : FirstOrderSystem
+        :func:`~bhutils.optimal.dynamic_optimal_control` of a problem.
+    pmp : FirstOrderSystem, optional
+        :func:`dynamic_pmp` of the same problem; built from ``theorem2.problem`` if omitted.
+
+    Examples
+    --------
+    >>> from bhutils import examples
+    >>> from bhutils.optimal import dynamic_optimal_control
+    >>> E = examples.vertical_disc(dynamic=True)
+    >>> phi = pmp_theorem2_map(dynamic_optimal_control(E.basis, E.lagrangian, E.cost))
+    >>> phi.forward[sp.Symbol("p_u_3")], phi.backward[sp.Symbol("mu_2")]
+    (9*a_3/4, p_y)
+    >>> phi.vector_field_residual() == sp.zeros(12, 1) == phi.inverse_residual()
+    True
+    """
+    _check_theorem2(theorem2)
+    pmp = _companion(theorem2, dynamic_pmp) if pmp is None else pmp
+    if pmp.formulation != "dynamic-pmp":
+        raise BHError(f"pmp must come from dynamic_pmp; got formulation {pmp.formulation!r}")
+    _same_problem(theorem2, pmp)
+    B = theorem2.basis
+    m, n = B.m, B.n
+    p_q, p_u = pmp.costates[:n], pmp.costates[n:]
+    af, jf = B.a[m:], B.jerk[m:]
+    P = sp.Matrix(list(B.mu) + list(theorem2.kappa))
+    forward = {s: s for s in tuple(B.q) + tuple(B.u_free)}
+    forward.update(zip(p_q, (B.Psi.T * P).applyfunc(lambda e: _simplify(B, e))))
+    forward.update({p: _simplify(B, sp.diff(theorem2.cost, a)) for p, a in zip(p_u, af)})
+    a_of_p = [pmp[u] for u in B.u_free]  # a(q, u, p_u) is the Pontryagin u̇
+    Pq = B.Phi.T * sp.Matrix(p_q)
+    backward = {s: s for s in tuple(B.q) + tuple(B.u_free)}
+    backward.update(zip(af, a_of_p))
+    backward.update({j: _simplify(B, pmp.time_derivative(a)) for j, a in zip(jf, a_of_p)})
+    backward.update({mu: _simplify(B, Pq[s]) for s, mu in enumerate(B.mu)})
+    return FormMap(theorem2, pmp, forward, backward)
+
+
+def euler_poisson_map(theorem2: FirstOrderSystem, classical: FirstOrderSystem | None = None) -> FormMap:
+    """Theorem 2's (q, u, a, ȷ, μ) ↔ the Euler–Poisson states (q, q̇, q̈, q⃛, μ) (:func:`dynamic_classical`).
+
+    Forward: q̇ = Φ_S u^S (eq. 24) and q̈, q⃛ its time derivatives along Theorem 2
+    (no snap enters), and μ_cl = μ − α + β̇ with α_σ = ∂ĝ/∂u^σ, β_σ = ∂ĝ/∂a^σ on
+    the constraint, ĝ(q, u, a) the classical integrand in all quasi-variables
+    (ĝ − C = α u^σ + β a^σ + O(u^σ, a^σ)², and β a^σ = d/dt(β u^σ) − β̇ u^σ).
+    Backward: u = Ψq̇, a = d/dt u, ȷ = d/dt a and μ = μ_cl + α − β̇ in ordinary
+    variables.  On the constraint the two systems have the same extremals; use
+    :meth:`FormMap.residual_at` where the symbolic residual is too large.
+    """
+    _check_theorem2(theorem2)
+    D = _companion(theorem2, dynamic_classical) if classical is None else classical
+    if D.formulation != "dynamic-euler-poisson":
+        raise BHError(f"classical must come from dynamic_classical; got formulation {D.formulation!r}")
+    _same_problem(theorem2, D)
+    B = theorem2.basis
+    n, m = B.n, B.m
+    q, qd = B.q, B.qdot
+    qdd, q3 = D.states[2 * n:3 * n], D.states[3 * n:4 * n]
+    mu_cl = D.states[4 * n:]
+    # Quasi-variables of an arbitrary (not necessarily constrained) motion, and their inverses.
+    u_all, a_all, j_all = sp.Matrix(B.u), sp.Matrix(B.a), sp.Matrix(B.jerk)
+    quasi_pairs = list(zip(q, B.Phi * u_all)) + list(zip(B.u, B.a)) + list(zip(B.a, B.jerk))
+    v_q = B.Phi * u_all
+    a_q = v_q.applyfunc(lambda e: _time_derivative(e, quasi_pairs))
+    j_q = a_q.applyfunc(lambda e: _time_derivative(e, quasi_pairs))
+    ordinary_pairs = list(zip(q, qd)) + list(zip(qd, qdd)) + list(zip(qdd, q3))
+    u_o = B.Psi * sp.Matrix(qd)
+    a_o = u_o.applyfunc(lambda e: _time_derivative(e, ordinary_pairs))
+    j_o = a_o.applyfunc(lambda e: _time_derivative(e, ordinary_pairs))
+    ghat = sp.sympify(D.cost).subs(dict(zip(qd + qdd, list(v_q) + list(a_q))), simultaneous=True)
+    on = {s: 0 for s in B.u[:m] + B.a[:m] + B.jerk[:m]}
+    alpha = [sp.diff(ghat, B.u[s]).subs(on) for s in range(m)]
+    beta = [sp.diff(ghat, B.a[s]).subs(on) for s in range(m)]
+    beta_dot = [_time_derivative(b, quasi_pairs).subs(on) for b in beta]
+    shift = [alpha[s] - beta_dot[s] for s in range(m)]  # μ_BH − μ_cl, in quasi-variables on the constraint
+    constrained = dict(on)
+    forward = {c: c for c in q}
+    for syms, exprs in ((qd, v_q), (qdd, a_q), (q3, j_q)):
+        forward.update({s: _simplify(B, e.subs(constrained)) for s, e in zip(syms, exprs)})
+    forward.update({mc: _simplify(B, mu - d) for mc, mu, d in zip(mu_cl, B.mu, shift)})
+    to_ordinary = dict(zip(B.u + B.a + B.jerk, list(u_o) + list(a_o) + list(j_o)))
+    backward = {c: c for c in q}
+    for syms, exprs in ((B.u, u_o), (B.a, a_o), (B.jerk, j_o)):
+        backward.update({s: _simplify(B, exprs[i]) for i, s in enumerate(syms) if i >= m})
+    backward.update({mu: _simplify(B, mc + sp.sympify(d).subs(to_ordinary, simultaneous=True))
+                     for mu, mc, d in zip(B.mu, mu_cl, shift)})
+    return FormMap(theorem2, D, forward, backward)
+
+
+def _independent_velocities(basis: QuasiBasis) -> tuple[sp.Symbol, ...]:
+    """n − m velocities that determine the others through the constraints a^σ_i q̇^i = 0.
+
+    The m dependent ones are the first columns (in coordinate order) whose block
+    of the constraint rows is a nonzero constant (invertible everywhere), else the
+    first block that is not identically singular.
+    """
+    n, m = basis.n, basis.m
+    A = basis.Psi[:m, :]
+    fallback = None
+    for cols in itertools.combinations(range(n), m):
+        det = basis.simplify(A.extract(list(range(m)), list(cols)).det()) if m else sp.Integer(1)
+        if det.is_number and det != 0:
+            dependent = cols
+            break
+        if fallback is None and not identically_singular(A.extract(list(range(m)), list(cols))):
+            fallback = cols
+    else:
+        dependent = fallback
+    return tuple(v for i, v in enumerate(basis.qdot) if i not in dependent)
+
+
+def ordinary_boundary(system: FirstOrderSystem, values, parameters=None) -> dict:
+    """Boundary values {q, u^I} (as for Theorem 2) → the fixed states (q, q̇_free) of :func:`dynamic_classical`.
+
+    The velocities are q̇ = Φ_I(q) u^I (eq. 24); the ones the system fixes are
+    kept.  ``parameters`` gives numbers for the parameters of Φ, if it has any.
+
+    Examples
+    --------
+    >>> from bhutils import examples
+    >>> E = examples.vertical_disc(dynamic=True)
+    >>> D = dynamic_classical(E.basis, E.lagrangian, E.cost)
+    >>> sorted(map(str, ordinary_boundary(D, E.end)))
+    ['phi', 'phidot', 'theta', 'thetadot', 'x', 'y']
+    """
+    if system.formulation != "dynamic-euler-poisson":
+        raise BHError(f"ordinary_boundary is for dynamic_classical systems; got {system.formulation!r}")
+    B = system.basis
+    byname = {symbol_name(k): v for k, v in {**dict(parameters or {}), **dict(values)}.items()}
+    kin = B.kinematics
+    needed = list(B.q) + list(B.u_free) + sorted(kin.free_symbols & set(B.parameters), key=str)
+    missing = [s for s in needed if symbol_name(s) not in byname]
+    if missing:
+        raise SymbolError(f"ordinary_boundary needs values for {sorted(map(str, missing))}")
+    num = {s: float(byname[symbol_name(s)]) for s in needed}
+    qdot = kin.subs(num).evalf()
+    out = {c: num[c] for c in B.q}
+    out.update({v: float(e) for v, e in zip(B.qdot, qdot) if v in system.fixed_start})
+    return out
+
+
 def dynamic_classical(basis: QuasiBasis, lagrangian, cost, *, parameters: Sequence[sp.Symbol] = ()) -> FirstOrderSystem:
     """The dynamic problem in classical form: Euler–Poisson equations with multipliers ("4n + m").
 
@@ -272,8 +651,14 @@ def dynamic_classical(basis: QuasiBasis, lagrangian, cost, *, parameters: Sequen
 
         [[∂²g/∂q̈², −aᵀ], [a, 0]] (q⁗, μ̇) = rhs.
 
-    States (q, q̇, q̈, q⃛, μ): 4n + m, mass-matrix form.  ``fixed_start`` =
-    ``fixed_end`` = (q, q̇).  A cost written in u^I, a^I is read with
+    States (q, q̇, q̈, q⃛, μ): 4n + m, mass-matrix form.  Only n − m velocities are
+    independent on the constraint: ``fixed_start`` = ``fixed_end`` = (q, q̇_free),
+    with q̇_free the velocities left after removing m whose columns of the
+    constraint rows a^σ form an invertible block (:func:`ordinary_boundary`
+    turns boundary values in (q, u^I) into these), and ``start_conditions`` =
+    (a q̇, d/dt(a q̇), d²/dt²(a q̇)) at t = 0, since the equations carry only
+    d³/dt³(a q̇) = 0; then a q̇ ≡ 0 and the end velocities follow.  That is
+    2n + 2m conditions at the start and 2n − m at the end.  A cost written in u^I, a^I is read with
     u = Ψq̇, a = Ψq̈ + Ψ̇q̇.  Along constrained motions these μ differ from
     Theorem 2's by terms that vanish when g does not depend on u^σ, a^σ off the
     constraint (see the tests).
@@ -336,6 +721,8 @@ def dynamic_classical(basis: QuasiBasis, lagrangian, cost, *, parameters: Sequen
     E = [dl_dq[i] - D(dl_dv[i]) + D(dl_da_dot[i]) for i in range(n)]
     cons = [(A[s, :] * sp.Matrix(qd))[0] for s in range(m)]
     cons3 = [D(c, 3) for c in cons]
+    free_qd = _independent_velocities(basis)
+    start_conditions = [basis.simplify(D(c, k)) if k else basis.simplify(c) for k in range(3) for c in cons]
     rows = E + cons3
     unknowns = list(q4) + list(mudot)
     K = sp.Matrix(rows).jacobian(unknowns)
@@ -354,8 +741,9 @@ def dynamic_classical(basis: QuasiBasis, lagrangian, cost, *, parameters: Sequen
         mass=sp.diag(sp.eye(3 * n), K),
         parameters=allp,
         name="dynamic optimal control, Euler-Poisson equations with multipliers",
-        fixed_start=tuple(q) + qd,
-        fixed_end=tuple(q) + qd,
+        fixed_start=tuple(q) + free_qd,
+        fixed_end=tuple(q) + free_qd,
+        start_conditions=tuple(start_conditions),
         controls={str(basis.Q[I]): Qf[k] for k, I in enumerate(basis.free)},
         cost=g,
         coordinates=tuple(q),
