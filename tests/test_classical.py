@@ -11,11 +11,21 @@ from __future__ import annotations
 
 import random
 
+import numpy as np
 import pytest
 import sympy as sp
 
-from bhutils import CostError, QuasiBasis, SingularError, examples
-from bhutils.classical import dynamic_classical, kinematic_lagrange_multipliers, kinematic_pmp, vakonomic
+from bhutils import BHError, CostError, QuasiBasis, SingularError, SymbolError, examples, solve
+from bhutils.classical import (
+    dynamic_classical,
+    dynamic_pmp,
+    euler_poisson_map,
+    kinematic_lagrange_multipliers,
+    kinematic_pmp,
+    ordinary_boundary,
+    pmp_theorem2_map,
+    vakonomic,
+)
 from bhutils.mechanics import constrained_lagrangian
 from bhutils.optimal import dynamic_optimal_control, kinematic_optimal_control
 
@@ -142,7 +152,10 @@ def _dynamic_residual(E, points=2, seed=1):
     D = dynamic_classical(B, E.lagrangian, E.cost)
     n, m = B.n, B.m
     assert D.count == 4 * n + m and D.count_formula == "4n+m"
-    assert D.fixed_start == D.fixed_end == B.q + B.qdot
+    # Fixed: q and n − m independent velocities; the constraint and two derivatives at t = 0.
+    assert D.fixed_start == D.fixed_end and D.fixed_start[:n] == B.q and len(D.fixed_start) == 2 * n - m
+    assert len(D.start_conditions) == 3 * m
+    assert len(D.fixed_start) + len(D.start_conditions) + len(D.fixed_end) == D.size
     qd = list(B.kinematics)
     qdd = [along(S, e) for e in qd]
     q3 = [along(S, e) for e in qdd]
@@ -193,3 +206,167 @@ def test_dynamic_classical_bad_input():
     L_bad = half * (B.qdot[0] ** 2 + B.qdot[1] ** 2) + half * B.qdot[2] ** 2
     with pytest.raises(SingularError, match="forces cannot be solved for"):
         dynamic_classical(B, L_bad, Q3**2 + Q4**2)
+
+
+def test_dynamic_classical_boundary_is_square_and_on_the_constraint():
+    """(q, q̇_free) at both ends plus a q̇, d/dt(a q̇), d²/dt²(a q̇) = 0 at t = 0: 4n + m conditions."""
+    E = examples.vertical_disc(dynamic=True)
+    B = E.basis
+    D = dynamic_classical(B, E.lagrangian, E.cost)
+    xd, yd, thd, phd = B.qdot
+    assert D.fixed_start == B.q + (thd, phd)  # ẋ, ẏ follow from the no-slip rows
+    x, y, th, ph = B.q
+    assert is_zero(D.start_conditions[0] - (xd - sp.cos(ph) * thd))
+    end = ordinary_boundary(D, {**E.end, B.u[2]: 2.0, B.u[3]: -1.0})
+    assert end == {x: 0.0, y: 1.0, th: 0.0, ph: 0.0, thd: 2.0, phd: -1.0}
+    with pytest.raises(SymbolError, match="needs values"):
+        ordinary_boundary(D, {x: 0.0})
+    with pytest.raises(BHError, match="dynamic_classical"):
+        ordinary_boundary(dynamic_optimal_control(B, E.lagrangian, E.cost), E.end)
+
+
+# ------------------------------------------------------------ dynamic Pontryagin
+def test_dynamic_pmp_vertical_disc():
+    """§5.2's disc as a minimum principle on (q, u³, u⁴): C = 9/8 a₃² + 1/32 a₄², so a = (4/9 p_u₃, 16 p_u₄)."""
+    E = examples.vertical_disc(dynamic=True)
+    B = E.basis
+    P = dynamic_pmp(B, E.lagrangian, E.cost)
+    assert P.size == 4 * B.n - 2 * B.m == 12 and P.count_formula == "4n-2m"
+    assert P.fixed_start == P.fixed_end == B.q + B.u_free
+    assert P.kind == "dynamic" and P.formulation == "dynamic-pmp"
+    p_x, p_y, p_th, p_ph, p_u3, p_u4 = P.costates
+    u3, u4 = B.u_free
+    x, y, th, ph = B.q
+    assert P[u3] == sp.Rational(4, 9) * p_u3 and P[u4] == 16 * p_u4
+    assert P[p_x] == 0 and P[p_y] == 0  # x, y are cyclic: their costates are the constant μ of §5.2
+    assert is_zero(P[p_ph] - u3 * (p_x * sp.sin(ph) - p_y * sp.cos(ph)))
+    assert is_zero(P.controls["Q_3"] - sp.Rational(3, 2) * P[u3])  # w₃ = (3/2) θ̈
+    assert is_zero(P.controls["Q_4"] - sp.Rational(1, 4) * P[u4])  # w₄ = (1/4) φ̈
+    assert is_zero(P.hamiltonian.diff(B.a[2]).subs(B.a[2], P[u3]))  # ∂H/∂a = 0 at the control
+
+
+def _falling_disc_cost():
+    """The falling disc with a cost C(q, u, a) that depends on the coordinates (no Lagrangian needed)."""
+    E = examples.falling_disc(dynamic=True)
+    B = E.basis
+    a1, a2, a3 = B.a[2:]
+    u1, u2, u3 = B.u_free
+    theta = B.q[1]
+    return B, None, half * (a1**2 + a2**2 + a3**2) + half * sp.cos(theta) ** 2 * u1**2 + u2 * a3 / 4, ()
+
+
+MAP_CASES = {
+    "vertical disc": lambda: (lambda E: (E.basis, E.lagrangian, E.cost, ()))(examples.vertical_disc(dynamic=True)),
+    "vertical disc, symbolic m, I, J":
+        lambda: (lambda E: (E.basis, E.lagrangian, E.cost, ()))(examples.vertical_disc(dynamic=True, symbolic=True)),
+    "rigid body, symbolic inertia": lambda: (lambda E: (E.basis, E.lagrangian, E.cost, ()))(examples.rigid_body()),
+    "falling disc, C(q, u, a)": _falling_disc_cost,
+}
+
+
+@pytest.mark.parametrize("name", list(MAP_CASES))
+def test_dynamic_pmp_is_theorem_2(name):
+    """Theorem 2 is the minimum principle on (q, u^I): p_u = ∂C/∂a, p_q = Ψᵀ(μ, κ), and the flows agree.
+
+    The map φ is built from the two systems' own fields (Theorem 2's μ and κ,
+    the Pontryagin a(q, u, p_u)); the proof is that φ and its inverse compose to
+    the identity and that φ carries Theorem 2's vector field onto Pontryagin's,
+    both as simplified differences equal to zero.
+    """
+    B, L, cost, params = MAP_CASES[name]()
+    S = dynamic_optimal_control(B, L, cost, parameters=params)
+    phi = pmp_theorem2_map(S)
+    P = phi.target
+    n, m = B.n, B.m
+    p_q, p_u = P.costates[:n], P.costates[n:]
+    assert P.size == S.size == 4 * n - 2 * m
+    for p, a in zip(p_u, B.a[m:]):
+        assert is_zero(phi.forward[p] - sp.diff(S.cost, a))  # p_u = ∂C/∂a
+    contracted = B.Phi.T * sp.Matrix([phi.forward[p] for p in p_q])
+    assert is_zero(contracted - sp.Matrix(list(B.mu) + list(S.kappa)))  # p_q·Φ_σ = μ_σ, p_q·Φ_I = κ_I
+    for mu, s in zip(B.mu, range(m)):
+        assert is_zero(phi.backward[mu] - (B.Phi[:, s].T * sp.Matrix(p_q))[0])
+    for j, u in zip(B.jerk[m:], B.u_free):  # ȷ is the derivative of a(q, u, p_u) along the flow
+        assert is_zero(phi.backward[j] - P.time_derivative(P[u]))
+    assert all(is_zero(e) for e in phi.inverse_residual())
+    assert all(is_zero(e) for e in phi.vector_field_residual())
+
+
+def test_pmp_map_detects_a_wrong_vector_field():
+    """The residual is not vacuous: a Theorem 2 system with one μ̇ perturbed fails it."""
+    E = examples.vertical_disc(dynamic=True)
+    S = dynamic_optimal_control(E.basis, E.lagrangian, E.cost)
+    mu1 = E.basis.mu[0]
+    rhs = sp.Matrix([f + (E.basis.u[2] if s == mu1 else 0) for s, f in zip(S.states, S.rhs)])
+    from dataclasses import replace
+
+    bad = replace(S, rhs=rhs)
+    res = pmp_theorem2_map(bad, dynamic_pmp(E.basis, E.lagrangian, E.cost)).vector_field_residual()
+    assert any(not is_zero(e) for e in res)
+
+
+def test_dynamic_pmp_bad_input():
+    E = examples.vertical_disc(dynamic=True)
+    B = E.basis
+    Q1, Q3, Q4 = B.Q[0], B.Q[2], B.Q[3]
+    with pytest.raises(CostError, match="constrained quasi-forces"):
+        dynamic_pmp(B, E.lagrangian, Q1**2 + Q3**2)
+    with pytest.raises(CostError, match="not strictly convex"):
+        dynamic_pmp(B, E.lagrangian, (Q3 + Q4) ** 2)
+    with pytest.raises(CostError, match="uniquely"):
+        dynamic_pmp(B, None, B.a[2] ** 4 / 4 + B.a[3] ** 3 / 3)
+    with pytest.raises(BHError, match="dynamic_optimal_control"):
+        pmp_theorem2_map(dynamic_pmp(B, E.lagrangian, E.cost))
+    other = examples.vertical_disc(dynamic=True)
+    with pytest.raises(BHError, match="same basis"):
+        pmp_theorem2_map(dynamic_optimal_control(B, E.lagrangian, E.cost),
+                         dynamic_pmp(other.basis, other.lagrangian, other.cost))
+
+
+def test_euler_poisson_map_vertical_disc():
+    """The Euler–Poisson form is Theorem 2 in ordinary variables (q̇ = Φu, ..., μ_cl = μ − α + β̇)."""
+    E = examples.vertical_disc(dynamic=True)
+    S = dynamic_optimal_control(E.basis, E.lagrangian, E.cost)
+    phi = euler_poisson_map(S)
+    assert phi.target.formulation == "dynamic-euler-poisson"
+    assert all(is_zero(e) for e in phi.inverse_residual())
+    assert all(is_zero(e) for e in phi.vector_field_residual())
+
+
+# ------------------------------------------------------------ the three dynamic forms, solved
+THREE_FORMS = {
+    "vertical disc": lambda: examples.vertical_disc(dynamic=True),
+    "rigid sphere": lambda: examples.rigid_body(inertia=(1, 1, 1)),
+    "rigid body (1, 2, 3)": lambda: examples.rigid_body(inertia=(1, 2, 3)),
+}
+
+
+@pytest.mark.parametrize("name", list(THREE_FORMS))
+def test_dynamic_problem_in_three_forms(name):
+    """Theorem 2 (4n − 2m), Pontryagin on (q, u^I) (4n − 2m) and Euler–Poisson (4n + m) through `solve`.
+
+    Same cost to 1e-8 and the same motion.  The Euler–Poisson form of the disc
+    does not converge from `solve`'s default seeding (its Newton iteration
+    stalls: "continuation stalled at λ = 0"); it is started from Theorem 2's
+    extremal carried over by :func:`euler_poisson_map`, and converges to it.
+    """
+    E = THREE_FORMS[name]()
+    B = E.basis
+    S = dynamic_optimal_control(B, E.lagrangian, E.cost)
+    P = dynamic_pmp(B, E.lagrangian, E.cost)
+    D = dynamic_classical(B, E.lagrangian, E.cost)
+    minimal = solve(S, E.T, E.start, E.end)
+    pmp = solve(P, E.T, E.start, E.end)
+    guess = euler_poisson_map(S, D).guess(minimal) if B.m else None
+    classical = solve(D, E.T, ordinary_boundary(D, E.start), ordinary_boundary(D, E.end), guess=guess)
+    assert minimal.converged and pmp.converged and classical.converged
+    assert abs(pmp.cost - minimal.cost) <= 1e-8 * minimal.cost
+    assert abs(classical.cost - minimal.cost) <= 1e-8 * minimal.cost
+    t = np.linspace(0.0, E.T, 101)
+    q = minimal.sol(t)[: B.n]
+    assert np.max(np.abs(pmp.sol(t)[: B.n] - q)) < 1e-6
+    assert np.max(np.abs(classical.sol(t)[: B.n] - q)) < 1e-6
+    # The costates are Theorem 2's variables: p_u = ∂C/∂a along the solution.
+    back = pmp_theorem2_map(S, P).apply_inverse(pmp.sol(t))
+    ia = [S.states.index(a) for a in B.a[B.m:]]
+    assert np.max(np.abs(back[ia] - minimal.sol(t)[ia])) < 1e-5 * (1 + np.max(np.abs(minimal.sol(t)[ia])))
