@@ -227,7 +227,10 @@ def test_dynamic_classical_boundary_is_square_and_on_the_constraint():
 
 # ------------------------------------------------------------ dynamic Pontryagin
 def test_dynamic_pmp_vertical_disc():
-    """§5.2's disc as a minimum principle on (q, u³, u⁴): C = 9/8 a₃² + 1/32 a₄², so a = (4/9 p_u₃, 16 p_u₄)."""
+    """§5.2's disc as a minimum principle on (q, u³, u⁴).
+
+    C = 9/8 a₃² + 1/32 a₄², so ∂H/∂a = 0 gives a = (4/9 p_u₃, 16 p_u₄).
+    """
     E = examples.vertical_disc(dynamic=True)
     B = E.basis
     P = dynamic_pmp(B, E.lagrangian, E.cost)

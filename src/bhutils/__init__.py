@@ -16,6 +16,8 @@ from .basis import (
     transpositional_residual,
 )
 from .classical import dynamic_classical, kinematic_lagrange_multipliers, kinematic_pmp, lagrange_dalembert, vakonomic
+from .classical import FormMap, dynamic_pmp, euler_poisson_map, ordinary_boundary, pmp_theorem2_map
+from .conjugate import ConjugateResult, conjugate_times
 from .casadi_bridge import casadi_available, to_casadi
 from .optimal import dynamic_cost, dynamic_optimal_control, kinematic_cost, kinematic_optimal_control
 from .direct import DirectProblem, direct_converged_cost, direct_problem, solve_direct
@@ -46,6 +48,13 @@ __all__ = [
     "kinematic_pmp",
     "vakonomic",
     "dynamic_classical",
+    "dynamic_pmp",
+    "pmp_theorem2_map",
+    "euler_poisson_map",
+    "FormMap",
+    "ordinary_boundary",
+    "conjugate_times",
+    "ConjugateResult",
     "dynamic_cost",
     "dynamic_optimal_control",
     "solve_direct",

@@ -29,12 +29,12 @@ together with scipy's DOP853 integrator (tight tolerances; the products
 right-hand side; nothing of the boundary-value solver is reused), samples a
 scale-free determinant of Y_E on a fine grid, and locates its sign changes by
 Brent's method.  Zeros of even multiplicity (no sign change) are found as
-interior minima of the smallest singular value.  Directions that never
-move the end states (an exact symmetry, or a multiplier that does not act on
-the motion, e.g. for a constraint that is holonomic) make Y_E singular for
-*all* t; they are detected as a common kernel of Y_E over the grid, together
-with the end-state combinations that no variation reaches (a common cokernel),
-and quotiented out; the result says so.
+interior minima of the block's smallest singular value that fall to its error
+bound.  Directions that never move the end states (an exact symmetry, or a
+multiplier that does not act on the motion, e.g. for a constraint that is
+holonomic) make Y_E singular for *all* t; they are detected as a common kernel
+of Y_E over the grid, together with the end-state combinations that no
+variation reaches (a common cokernel), and quotiented out; the result says so.
 """
 
 from __future__ import annotations
@@ -73,10 +73,11 @@ class ConjugateResult:
     T : float
         The horizon of the extremal.
     t, det, sigma : ndarray
-        The sampling grid on (0, (1 + extend) T], the scale-free determinant of
-        the (reduced) Jacobi block, det Y / ∏ |rows of Y| ∈ [−1, 1], and its
-        smallest singular value after scaling the rows to unit length; both
-        vanish exactly at conjugate times (for plotting).
+        The sampling grid on (0, (1 + extend) T]; the determinant of the
+        (reduced) Jacobi block balanced at each t to unit rows and columns
+        (in [−1, 1], with the sign of det Y_E; it changes sign at conjugate
+        times of odd multiplicity); and the smallest singular value of the block
+        under one fixed scaling (it vanishes at every conjugate time).  For plotting.
     unknowns : tuple of Symbol
         The states whose initial values are unknown (the directions' support).
     end_states : tuple of Symbol
@@ -224,6 +225,18 @@ def _integrate(rhs, y0, T, T_ext, rtol, atol, end_tol, budget: float = 3.0):
     return OdeSolution(ts, pieces), reached, notes
 
 
+def _balancing(M: np.ndarray, sweeps: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Positive (D_r, D_c) that make the rows and columns of D_r M D_c of unit norm (alternating sweeps)."""
+    Dr, Dc = np.ones(M.shape[0]), np.ones(M.shape[1])
+    with np.errstate(all="ignore"):
+        for _ in range(sweeps):
+            r = np.linalg.norm(Dr[:, None] * M * Dc[None, :], axis=1)
+            Dr = np.where(r > 0, Dr / r, Dr)
+            c = np.linalg.norm(Dr[:, None] * M * Dc[None, :], axis=0)
+            Dc = np.where(c > 0, Dc / c, Dc)
+    return Dr, Dc
+
+
 def _common_null(blocks: list[np.ndarray], tol: float) -> np.ndarray:
     """Orthonormal vectors v with B v ≈ 0 for every block B (each scaled to unit norm)."""
     stack = np.vstack([B / max(np.linalg.norm(B), 1e-300) for B in blocks])
@@ -287,13 +300,14 @@ def conjugate_times(solution, *, extend: float = 0.05, samples: int = 2001, t_mi
         A direction whose relative singular value over the whole grid is below
         this is a persistent kernel (quotiented out).
     safety : float
-        Factor on the local error tolerances (atol_variations + rtol·|Y| per
-        entry) that bounds the global error of the Jacobi block.  A sample is
-        resolved where the balanced block's smallest singular value exceeds this
-        bound: only there is the sign of the determinant certain, so sign changes
-        are looked for between resolved samples (near t = 0 the block of a
-        nonholonomic system vanishes like a high power of t and is not
-        resolved), and a dip of σ_min below the bound between resolved samples
+        Factor on the local error tolerances (atol_variations + rtol·max|Y| per
+        entry, the maximum over [0, t]) that bounds the global error of the
+        Jacobi block.  A sample is resolved where the balanced block's smallest
+        singular value exceeds the bound: only there is the sign of the
+        determinant certain, so sign changes are looked for between resolved
+        samples (near t = 0 the block of a nonholonomic system vanishes like a
+        high power of t and is not resolved).  An interior minimum of σ_min
+        (under the fixed scaling of ``sigma``) that falls below the bound
         without a sign change is a conjugate point of even multiplicity.
     end_tol : float
         A conjugate time within end_tol·T of T is reported as T.
@@ -366,53 +380,58 @@ def conjugate_times(solution, *, extend: float = 0.05, samples: int = 2001, t_mi
 
     absW, absK = np.abs(Wp), np.abs(Kp)
 
-    def measure(Y):
-        """(det, σ_min, error bound) of the balanced reduced block(s) Y (shape (..., d, d))."""
-        err = atol_variations + rtol * np.abs(Y)
-        red = np.einsum("ia,...ij,jb->...ab", Wp, Y, Kp)
-        red_err = np.einsum("ia,...ij,jb->...ab", absW, err, absK)
-        return _scaled(red, safety * red_err)
+    # The global error of Y(t) scales with the largest |Y| met on [0, t], not with |Y(t)|, which
+    # vanishes where a Jacobi field crosses zero.
+    running = np.maximum.accumulate(np.abs(blocks), axis=0)
 
-    def det_at(t):
-        return float(measure(block(t))[0])
+    def reduced(Y, t=None):
+        """The reduced block(s) Wᵀ Y K at the grid (t None) or at time t, and bounds on their errors."""
+        size = running if t is None else running[min(np.searchsorted(grid, t), samples - 1)]
+        err = safety * (atol_variations + rtol * size)
+        return (np.einsum("ia,...ij,jb->...ab", Wp, Y, Kp),
+                np.einsum("ia,...ij,jb->...ab", absW, err, absK))
 
-    def sigma_at(t):
-        return float(measure(block(t))[1])
-
-    det, sigma, noise = measure(blocks)
-    trusted_mask = sigma > noise
+    red, red_err = reduced(blocks)
+    det, sigma_bal, noise = _scaled(red, red_err)
+    trusted_mask = sigma_bal > noise
     trusted = np.nonzero(trusted_mask)[0]
     square = Wp.shape[1] == Kp.shape[1]
+
+    def det_at(t):
+        return float(_scaled(*reduced(block(t), t))[0])
+
     found = []
     if square:
         for i, j in zip(trusted[:-1], trusted[1:]):
             if np.sign(det[i]) * np.sign(det[j]) < 0:
                 found.append((brentq(det_at, grid[i], grid[j], xtol=1e-14 * T, rtol=1e-14), "sign change"))
-    # Zeros without a sign change (even multiplicity, or a non-square reduced block): an interior
-    # local minimum of σ_min, or a run of unresolved samples, between resolved samples, whose refined
-    # minimum is unresolved (below its error bound).
-    candidates = []
-    k = 1
-    while k < samples - 1:
-        if not trusted_mask[k]:
-            lo, hi = k - 1, k
-            while hi < samples - 1 and not trusted_mask[hi]:
-                hi += 1
-            candidates.append((lo, hi))
-            k = hi + 1
+    # Zeros without a sign change (even multiplicity, or a non-square reduced block).  Balancing at
+    # each t would hide them (c·I balances to I for every c ≠ 0), so σ_min is taken with one fixed
+    # scaling: the balancing of the largest magnitudes each entry reaches on the resolved samples.
+    if len(trusted):
+        Dr, Dc = _balancing(np.max(np.abs(red[trusted]), axis=0))
+    else:
+        Dr, Dc = np.ones(red.shape[-2]), np.ones(red.shape[-1])
+
+    def fixed(Y_red, Y_err):
+        Z = Dr[:, None] * Y_red * Dc[None, :]
+        Ez = Dr[:, None] * Y_err * Dc[None, :]
+        smin = np.linalg.svd(Z, compute_uv=False)[..., -1] if Z.shape[-1] else np.ones(Z.shape[:-2])
+        return smin, np.sqrt(np.sum(Ez**2, axis=(-2, -1)))
+
+    sigma, _ = fixed(red, red_err)
+    first = trusted[0] if len(trusted) else samples
+    for k in range(max(first, 1), samples - 1):
+        if not (sigma[k] <= sigma[k - 1] and sigma[k] < sigma[k + 1]):
             continue
-        if sigma[k] <= sigma[k - 1] and sigma[k] < sigma[k + 1]:
-            candidates.append((k - 1, k + 1))
-        k += 1
-    for lo, hi in candidates:
-        if not (trusted_mask[lo] and trusted_mask[hi]):
-            continue  # not bracketed by resolved samples (e.g. the start, where Y vanishes)
-        if square and np.sign(det[lo]) * np.sign(det[hi]) < 0:
+        resolved = trusted_mask[k - 1] and trusted_mask[k + 1]
+        if square and resolved and np.sign(det[k - 1]) * np.sign(det[k + 1]) < 0:
             continue  # a sign change, found above
-        opt = minimize_scalar(sigma_at, bounds=(grid[lo], grid[hi]), method="bounded",
-                              options={"xatol": 1e-13 * T})
-        _, smin, bound = measure(block(opt.x))
-        if smin <= bound:
+        # σ² is smooth at an isolated zero, which Brent's parabolic steps locate precisely.
+        opt = minimize_scalar(lambda t: float(fixed(*reduced(block(t), t))[0]) ** 2,
+                              bounds=(grid[k - 1], grid[k + 1]), method="bounded", options={"xatol": 1e-13 * T})
+        smin, bound = fixed(*reduced(block(opt.x), opt.x))
+        if smin <= bound and not any(abs(opt.x - t) <= 1e-9 * T for t, _ in found):
             found.append((float(opt.x), "touch"))
     searched = float(grid[trusted[0]]) if len(trusted) else float("nan")
     found.sort()
