@@ -334,6 +334,13 @@ def test_euler_poisson_map_vertical_disc():
     assert phi.target.formulation == "dynamic-euler-poisson"
     assert all(is_zero(e) for e in phi.inverse_residual())
     assert all(is_zero(e) for e in phi.vector_field_residual())
+    rng = random.Random(3)
+    point = {s: rng.uniform(-0.8, 0.8) for s in S.states}
+    assert np.max(np.abs(phi.residual_at(point))) < 1e-12  # the pointwise check, for large systems
+    # A guess for the classical form from Theorem 2 states: q̇ = Φu on the constraint.
+    X = np.array([[point[s]] for s in S.states])
+    Y = phi.apply(X)
+    assert np.allclose(phi.apply_inverse(Y), X)
 
 
 # ------------------------------------------------------------ the three dynamic forms, solved

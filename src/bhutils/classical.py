@@ -6,6 +6,12 @@ equations with multipliers (2n first-order equations plus m algebraic ones,
 the optimal-control problems (2n + m kinematic, 4n + m dynamic).
 Each is returned as a :class:`~bhutils.system.FirstOrderSystem` in ordinary
 coordinates so that it can be solved and compared with the same tools.
+
+The minimum principle on the minimal state (q, u^I) of the dynamic problem,
+:func:`dynamic_pmp`, has 4n − 2m equations like Theorem 2; :func:`pmp_theorem2_map`
+and :func:`euler_poisson_map` are the changes of variables (a :class:`FormMap`)
+that carry Theorem 2's (q, u, a, ȷ, μ) to the Pontryagin costates and to the
+Euler–Poisson states, with the residuals that prove the flows to be the same.
 """
 
 from __future__ import annotations
@@ -389,19 +395,19 @@ class FormMap:
         return sp.Matrix([self._simplify(b - s) for b, s in zip(back, self.source.states)])
 
     def _pushed(self, rows=None):
-        """(target rows, their residual expressions before simplification)."""
+        """The residual expressions of the target rows (all by default), before simplification."""
         T, phi = self.target, self.forward
         xdot = [self.source.time_derivative(phi[s]) for s in T.states]
         if T.mass is None:
             rows = range(T.size) if rows is None else rows
-            return rows, [T.rhs[i].subs(phi, simultaneous=True) - xdot[i] for i in rows]
+            return [T.rhs[i].subs(phi, simultaneous=True) - xdot[i] for i in rows]
         if T.algebraic:
             raise BHError("vector_field_residual needs a target whose mass-matrix unknowns are all ẋ")
         rows = range(T.count) if rows is None else rows
         M = T.mass.subs(phi, simultaneous=True)
         r = T.rhs.subs(phi, simultaneous=True)
-        return rows, [sum((M[i, j] * xdot[j] for j in range(T.size) if M[i, j] != 0), sp.Integer(0)) - r[i]
-                      for i in rows]
+        return [sum((M[i, j] * xdot[j] for j in range(T.size) if M[i, j] != 0), sp.Integer(0)) - r[i]
+                for i in rows]
 
     def vector_field_residual(self, states=None) -> sp.Matrix:
         """f_target(φ(x)) − Dφ(x)·f_source(x), simplified: zero iff φ carries one flow onto the other.
@@ -411,8 +417,7 @@ class FormMap:
         ``states`` restricts the check to the rows of some target states.
         """
         rows = None if states is None else [self.target.states.index(s) for s in states]
-        _, res = self._pushed(rows)
-        return sp.Matrix([self._simplify(e) for e in res])
+        return sp.Matrix([self._simplify(e) for e in self._pushed(rows)])
 
     def residual_at(self, point, parameters=None) -> np.ndarray:
         """The unsimplified :meth:`vector_field_residual` at one numerical source point, in 30 digits.
@@ -422,8 +427,7 @@ class FormMap:
         """
         values = {**_by_symbol(self.source.parameters, parameters, "the map"),
                   **_by_symbol(self.source.states, point, "the point")}
-        _, res = self._pushed()
-        return np.array([float(sp.sympify(e).subs(values).evalf(30)) for e in res])
+        return np.array([float(sp.sympify(e).subs(values).evalf(30)) for e in self._pushed()])
 
     def apply(self, x, parameters=None) -> np.ndarray:
         """Numbers: source states x (shape (n_source,) or (n_source, k)) → target states."""
