@@ -51,6 +51,7 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -181,14 +182,14 @@ def _disc_rates(q, qd):
 def _body_rates(q, qd):
     """ω = Ψ(q) q̇ for type-I Euler angles (ψ, θ, φ)."""
     th, ph = q[1], q[2]
-    return np.array([-np.sin(th) * qd[0] + qd[2],
-                     np.cos(th) * np.sin(ph) * qd[0] + np.cos(ph) * qd[1],
-                     np.cos(th) * np.cos(ph) * qd[0] - np.sin(ph) * qd[1]])
+    return _vc(-ca.sin(th) * qd[0] + qd[2],
+               ca.cos(th) * ca.sin(ph) * qd[0] + ca.cos(ph) * qd[1],
+               ca.cos(th) * ca.cos(ph) * qd[0] - ca.sin(ph) * qd[1])
 
 
 def _sleigh_rates(q, qd):
     th = q[2]
-    return np.array([np.cos(th) * qd[0] + np.sin(th) * qd[1], qd[2]])
+    return _vc(ca.cos(th) * qd[0] + ca.sin(th) * qd[1], qd[2])
 
 
 def _half_sq(x, w):
@@ -232,7 +233,8 @@ PROBLEMS: dict[str, Problem] = {p.key: p for p in [
             move=_move_heisenberg,
             source="paper §4.2"),
     Problem("vertical_disc", "vertical disc (kinematic)", ("x", "y", "theta", "phi"), ("w3", "w4"),
-            _vertical_disc_f, _half_sq, (0, 0, 0, 0), (0, 1, 0, 0), grid=10, moved=(0, 1, 2, 3), bump=((3, 0.3, 2), (2, 0.3, 1)), source="paper §4.3"),
+            _vertical_disc_f, _half_sq, (0, 0, 0, 0), (0, 1, 0, 0), grid=10, moved=(0, 1, 2, 3),
+            bump=((3, 0.3, 2), (2, 0.3, 1)), source="paper §4.3"),
     Problem("falling_disc", "falling disc (kinematic)", ("phi", "theta", "psi", "x", "y"), ("u1", "u2", "u3"),
             _falling_disc_f, _half_sq, (0, _PI / 2, 0, 0, 0), (_PI / 2, _PI / 2, -_PI / 2, 1, 1), grid=3,
             moved=(0, 1, 2, 3, 4), source="paper §4.4"),
@@ -330,12 +332,7 @@ class Baseline:
         tb = np.linspace(0.0, T, N + 1)
         self.t_nodes = np.concatenate([np.concatenate([[tb[k]], tb[k] + h * self.tau]) for k in range(N)] + [[T]])
         self.t_colloc = np.concatenate([tb[k] + h * self.tau for k in range(N)])
-        # ẋ = f(x, 0) + (∂f/∂w) w: the least-squares controls of a guessed path
-        xs, ws = ca.SX.sym("x", nx), ca.SX.sym("w", nw)
-        fx = p.f(xs, ws)
-        zero = ca.DM.zeros(nw)
-        aff = ca.Function("aff", [xs], [ca.substitute(fx, ws, zero), ca.substitute(ca.jacobian(fx, ws), ws, zero)])
-        self._aff = aff.map(N * d)
+        self._guess = self._guess_function()
 
     def transcribe(self, V):
         """(constraints, cost) of the LG collocation in the decision vector V (SX or MX)."""
@@ -357,52 +354,49 @@ class Baseline:
         return g, J
 
     # ------------------------------------------------------------------ the default guess
+    def _path(self, a, b, s):
+        """The guessed states at normalised time s ∈ [0, 1] between the end points a and b (SX)."""
+        p = self.problem
+        nq = p.nq or self.nx
+        # rest to rest: the blend 3s² − 2s³ has zero rate at both ends
+        blend = 3 * s**2 - 2 * s**3 if p.kinematics else s
+        q = [a[i] + (b[i] - a[i]) * blend for i in range(nq)]
+        for i, amp, k in p.bump:  # a function of the blend, so that it, too, starts and ends at rest
+            q[i] += amp * ca.sin(k * np.pi * blend)
+        q = ca.vertcat(*q)
+        if not p.kinematics:
+            return q
+        return ca.vertcat(q, p.kinematics(q, ca.jacobian(q, s) / self.T))  # velocities: the path's rates
+
+    def _guess_function(self):
+        """guess(a, b) → the decision vector: the path at the mesh nodes, its least-squares controls.
+
+        The controls solve ẋ ≈ f(x, w) = f(x, 0) + (∂f/∂w) w in the least-squares
+        sense at every collocation point (the systems here are control-affine).
+        One CasADi function, so that a call costs microseconds.
+        """
+        nx, nw, N, d, T = self.nx, self.nw, self.N, self.d, self.T
+        a, b, s = ca.SX.sym("a", nx), ca.SX.sym("b", nx), ca.SX.sym("s")
+        x = self._path(a, b, s)
+        xdot = ca.jacobian(x, s) / T
+        w = ca.SX.sym("w", nw)
+        fx = self.problem.f(x, w)
+        f0 = ca.substitute(fx, w, ca.DM.zeros(nw))
+        Jw = ca.substitute(ca.jacobian(fx, w), w, ca.DM.zeros(nw))
+        wls = ca.solve(ca.mtimes(Jw.T, Jw), ca.mtimes(Jw.T, xdot - f0))
+        point = ca.Function("point", [a, b, s], [x, wls])
+        Xn = point.map(len(self.t_nodes))(a, b, ca.DM(self.t_nodes / T).T)[0]
+        Wc = point.map(N * d)(a, b, ca.DM(self.t_colloc / T).T)[1]
+        parts = [a]
+        for k in range(N):
+            block = Xn[:, k * (d + 1): (k + 1) * (d + 1)]
+            parts += [ca.vec(block)[nx:] if k == 0 else ca.vec(block), ca.vec(Wc[:, k * d: (k + 1) * d])]
+        parts.append(b)
+        return ca.Function("guess", [a, b], [ca.vertcat(*parts)])
+
     def guess(self, start, end) -> np.ndarray:
         """The decision vector of the default guess (see the module docstring)."""
-        a, b = np.asarray(start, float), np.asarray(end, float)
-        p, N, d, nx = self.problem, self.N, self.d, self.nx
-        nq = p.nq or nx
-
-        def coordinates(t):
-            s = t / self.T
-            if p.kinematics:  # rest to rest: the blend 3s² − 2s³ has zero rate at both ends
-                blend, dblend = 3 * s**2 - 2 * s**3, 6 * (s - s**2)
-            else:
-                blend, dblend = s, np.ones_like(s)
-            X = a[:nq, None] + np.outer(b[:nq] - a[:nq], blend)
-            dX = np.outer(b[:nq] - a[:nq], dblend) / self.T
-            for i, amp, k in p.bump:  # a function of the blend, so that it, too, starts and ends at rest
-                w = k * np.pi
-                X[i] += amp * np.sin(w * blend)
-                dX[i] += amp * w * np.cos(w * blend) * dblend / self.T
-            return X, dX
-
-        def path(t):
-            q, dq = coordinates(t)
-            if not p.kinematics:
-                return q, dq
-            # velocity states: the rates of the coordinates' path; their rates by central differences
-            eps = 1e-6 * self.T
-            (qp, dqp), (qm, dqm) = coordinates(t + eps), coordinates(t - eps)
-            v = p.kinematics(q, dq)
-            dv = (p.kinematics(qp, dqp) - p.kinematics(qm, dqm)) / (2 * eps)
-            return np.vstack([q, v]), np.vstack([dq, dv])
-
-        Xn, _ = path(self.t_nodes)
-        Xc, dXc = path(self.t_colloc)
-        f0, Jw = self._aff(Xc)
-        f0 = np.asarray(f0)
-        Jw = np.asarray(Jw).reshape(nx, N * d, self.nw).transpose(1, 0, 2)
-        W = (np.linalg.pinv(Jw) @ (dXc - f0).T[:, :, None])[:, :, 0]  # (N d, nw), minimum-norm least squares
-        v = np.empty(self.lbx.shape[0])
-        stage = self.stage
-        for k in range(N):
-            o = k * stage
-            v[o: o + nx * (d + 1)] = Xn[:, k * (d + 1): (k + 1) * (d + 1)].T.ravel()
-            v[o + nx * (d + 1): o + stage] = W[k * d: (k + 1) * d].ravel()
-        v[N * stage:] = b
-        v[:nx] = a
-        return v
+        return np.asarray(self._guess(np.asarray(start, float), np.asarray(end, float))).ravel()
 
     # ------------------------------------------------------------------ one solve
     def solve(self, start, end):
@@ -413,7 +407,7 @@ class Baseline:
 
     def _solve(self, start, end):
         a, b = np.asarray(start, float), np.asarray(end, float)
-        v0 = self.guess(a, b)
+        v0 = self._guess(a, b)
         if self.fix == "parameters":
             res = self.solver(x0=v0, p=np.concatenate([a, b]), lbg=0.0, ubg=0.0)
         else:
@@ -526,14 +520,16 @@ FORMULATIONS = {
     "ipopt, mu_init 1e-3": (Baseline, {"solver": "ipopt", "options": {"ipopt.mu_init": 1e-3}}),
     "ipopt, mu_strategy adaptive": (Baseline, {"solver": "ipopt", "options": {"ipopt.mu_strategy": "adaptive"}}),
     "ipopt, tol 1e-6": (Baseline, {"solver": "ipopt", "options": {"ipopt.tol": 1e-6}}),
-    "ipopt, L-BFGS": (Baseline, {"solver": "ipopt", "options": {"ipopt.hessian_approximation": "limited-memory"}}),
+    "ipopt, L-BFGS (max_iter 500)": (Baseline, {"solver": "ipopt", "options": {
+        "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": 500}}),
     "sqpmethod + qrqp": (Baseline, {"solver": "sqpmethod"}),
 }
 
 
-def compare_options(names, runs: int, moves: str = "problem") -> str:
-    """A Markdown table: median time of each variant on ``runs`` moved end points, failures, nominal error."""
-    lines = ["| problem | " + " | ".join(FORMULATIONS) + " |", "|---|" + "---:|" * len(FORMULATIONS)]
+def compare_options(names, runs: int, moves: str = "problem"):
+    """Markdown table rows: median time of each variant on ``runs`` moved end points, failures, nominal error."""
+    yield "| problem | " + " | ".join(FORMULATIONS) + " |"
+    yield "|---|" + "---:|" * len(FORMULATIONS)
     for name in names:
         p = PROBLEMS[name]
         ref = p.analytic if p.analytic is not None else reference(name)
@@ -551,10 +547,13 @@ def compare_options(names, runs: int, moves: str = "problem") -> str:
             for label, bl in built.items():
                 if isinstance(bl, Exception):
                     continue
-                _, t, ok = bl.solve(a, b)
-                times[label].append(t)
+                c0 = time.process_time()  # CPU time: robust on a shared machine
+                _, _, ok = bl.solve(a, b)
+                times[label].append(time.process_time() - c0)
                 fails[label] += not ok
         cells = []
+        print(f"  {name}: " + ", ".join(f"{k} {sum(v):.1f} s" for k, v in times.items()), file=sys.stderr,
+              flush=True)
         for label, bl in built.items():
             if isinstance(bl, Exception):
                 cells.append(f"error: {type(bl).__name__}")
@@ -562,8 +561,7 @@ def compare_options(names, runs: int, moves: str = "problem") -> str:
             nominal, _, ok = bl.solve(p.start, p.end)
             fail = f" **{fails[label]} failed**" if fails[label] else ""
             cells.append(f"{1e3 * statistics.median(times[label]):.2f} ms{fail} ({abs(nominal - ref) / abs(ref):.0e})")
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        yield f"| {name} | " + " | ".join(cells) + " |"
 
 
 def main(argv=None):
@@ -587,9 +585,10 @@ def main(argv=None):
             print(f"| {name} | {ref:.12f}{extra} | {p.grid} | {N} | {c:.10f} | {abs(c - target) / abs(target):.1e} |",
                   flush=True)
     if args.compare_options:
-        print(f"Median of {args.runs} moved end points (--moves {args.moves}); in brackets the relative cost "
-              "error at the nominal end points.\n")
-        print(compare_options(names, args.runs, args.moves))
+        print(f"CPU time, median of {args.runs} moved end points (--moves {args.moves}); in brackets the "
+              "relative cost error at the nominal end points.\n")
+        for line in compare_options(names, args.runs, args.moves):
+            print(line, flush=True)
 
 
 if __name__ == "__main__":

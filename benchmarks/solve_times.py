@@ -213,20 +213,22 @@ SIDES = ("bhutils", "baseline", "ipopt", "direct")
 
 @dataclass
 class Side:
-    times: list = field(default_factory=list)
+    times: list = field(default_factory=list)  # wall-clock seconds
+    cpu: list = field(default_factory=list)  # CPU seconds of this process (robust on a shared machine)
     costs: list = field(default_factory=list)
     failures: int = 0
     first: float = float("nan")
 
 
 def _timed(fn):
-    t0 = time.perf_counter()
+    """(wall seconds, CPU seconds, cost, success) of one call; an exception counts as a failure."""
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         cost, ok = fn()
     except Exception as exc:  # a failed solve is counted, the others go on
         print(f"    {type(exc).__name__}: {str(exc).splitlines()[0][:160]}", file=sys.stderr)
         cost, ok = float("nan"), False
-    return time.perf_counter() - t0, cost, ok
+    return time.perf_counter() - t0, time.process_time() - c0, cost, ok
 
 
 def row(key: str, runs: int, moves: str, seed: int = 0) -> dict:
@@ -265,15 +267,16 @@ def row(key: str, runs: int, moves: str, seed: int = 0) -> dict:
     out = {k: Side() for k in sides}
     _NLP_CACHE.pop(direct_problem(E), None)  # so that its first call builds the NLP (direct_grid built it)
     for k, fn in sides.items():  # warm-up on the nominal end points, timed as the first call
-        out[k].first, _, _ = _timed(lambda: fn(p.start, p.end))
+        out[k].first = _timed(lambda: fn(p.start, p.end))[0]
     ends = ob.moved_endpoints(key, runs, seed=seed, moves=moves)
     refs = []
     order = list(sides)
     for i, (a, b) in enumerate(ends):
         refs.append(reference(key, a, b))
         for k in order[i % len(order):] + order[: i % len(order)]:  # take turns: no side always runs first
-            t, c, ok = _timed(lambda: sides[k](a, b))
+            t, cpu, c, ok = _timed(lambda: sides[k](a, b))
             out[k].times.append(t)
+            out[k].cpu.append(cpu)
             out[k].costs.append(c)
             out[k].failures += not ok
     return {"key": key, "title": p.title, "N": p.grid, "Nd": Nd, "refs": refs, "ref0": ref0, "sides": out}
@@ -284,26 +287,39 @@ def _err(costs, refs):
     return max(e) if e and all(np.isfinite(e)) else float("nan")
 
 
+def _hits(costs, refs, rel=1e-5):
+    """How many runs ended at the cheapest known minimum (within ``rel``, above the grids' 1e-6)."""
+    return sum(bool(abs(c - r) <= rel * abs(r)) for c, r in zip(costs, refs))
+
+
 def markdown(rows, runs, moves) -> str:
     lines = [f"### Solve times: bhutils `solve` vs the CasADi baseline (fatrop; IPOPT) and bhutils.direct "
              f"(median of {runs} moved end points, `--moves {moves}`)", "",
+             "CPU time of this process per call (the machine may be shared: CPU time leaves out the time "
+             "the process waited for a core); the wall-clock ratio is given too.", "",
              "| problem | N | baseline, fatrop (ms) | baseline, IPOPT (ms) | bhutils `solve` (ms) | "
-             "ratio `solve` / baseline | bhutils.direct N | bhutils.direct (ms) | ratio `solve` / direct | "
-             "max rel. cost error: baseline / `solve` / direct | failures: baseline / IPOPT / `solve` / direct | "
-             "first call: `solve` / baseline / direct (s) |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|"]
+             "ratio `solve` / baseline (CPU; wall) | bhutils.direct N | bhutils.direct (ms) | "
+             "ratio `solve` / direct | max rel. cost error: baseline / `solve` / direct | "
+             "runs at the cheapest minimum: baseline / `solve` / direct | "
+             "failures: baseline / IPOPT / `solve` / direct | first call: `solve` / baseline / direct (s) |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|---|"]
     for r in rows:
         S = r["sides"]
-        med = {k: statistics.median(v.times) for k, v in S.items()}
+        cpu = {k: statistics.median(v.cpu) for k, v in S.items()}
+        wall = {k: statistics.median(v.times) for k, v in S.items()}
         err = {k: _err(v.costs, r["refs"]) for k, v in S.items()}
+        hits = {k: _hits(v.costs, r["refs"]) for k, v in S.items()}
         lines.append(
-            f"| {r['title']} | {r['N']} | {1e3 * med['baseline']:.2f} | {1e3 * med['ipopt']:.2f} | "
-            f"{1e3 * med['bhutils']:.2f} | {med['bhutils'] / med['baseline']:.2f} | {r['Nd']} | "
-            f"{1e3 * med['direct']:.2f} | {med['bhutils'] / med['direct']:.2f} | {err['baseline']:.1e} / "
-            f"{err['bhutils']:.1e} / {err['direct']:.1e} | {S['baseline'].failures} / {S['ipopt'].failures} / "
+            f"| {r['title']} | {r['N']} | {1e3 * cpu['baseline']:.2f} | {1e3 * cpu['ipopt']:.2f} | "
+            f"{1e3 * cpu['bhutils']:.2f} | {cpu['bhutils'] / cpu['baseline']:.2f}; "
+            f"{wall['bhutils'] / wall['baseline']:.2f} | {r['Nd']} | {1e3 * cpu['direct']:.2f} | "
+            f"{cpu['bhutils'] / cpu['direct']:.2f} | {err['baseline']:.1e} / {err['bhutils']:.1e} / "
+            f"{err['direct']:.1e} | {hits['baseline']} / {hits['bhutils']} / {hits['direct']} | "
+            f"{S['baseline'].failures} / {S['ipopt'].failures} / "
             f"{S['bhutils'].failures} / {S['direct'].failures} | "
             f"{S['bhutils'].first:.2f} / {S['baseline'].first:.2f} / {S['direct'].first:.2f} |")
-    lines += ["", machine()]
+    lines += ["", f"A run is at the cheapest minimum when its cost is within 1e-5 of the reference; "
+              f"{runs} runs per row.", "", machine()]
     return "\n".join(lines)
 
 
@@ -314,6 +330,7 @@ def main(argv=None):
     ap.add_argument("--moves", choices=("problem", "generic"), default="problem")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--markdown", metavar="FILE")
+    ap.add_argument("--json", metavar="FILE", help="also write every run's end points, costs and times")
     args = ap.parse_args(argv)
     if args.runs < 5:
         ap.error("--runs must be ≥ 5")
@@ -331,6 +348,13 @@ def main(argv=None):
     text = markdown(rows, args.runs, args.moves)
     print(text)
     write_markdown(args.markdown, text)
+    if args.json:
+        import json
+
+        with open(args.json, "w") as fh:
+            json.dump([{**{k: v for k, v in r.items() if k != "sides"},
+                        "sides": {k: dataclasses.asdict(v) for k, v in r["sides"].items()}} for r in rows],
+                      fh, indent=1, default=float)
 
 
 if __name__ == "__main__":

@@ -189,7 +189,9 @@ def test_long_way_start_ends_higher_and_the_cheapest_is_returned(sphere):
     assert abs(costs[1] - 6 * (2 * math.pi - alpha) ** 2) < 1e-6 * costs[1]
     assert costs[1] > 1.3 * costs[0]
     assert abs(sphere.cost - costs.min()) < 1e-7 * sphere.cost
-    assert sphere.extremals[0]["cost"] == costs.min()
+    # two distinct minima, the short and the long way round, the cheapest first
+    assert [round(e["cost"], 3) for e in sphere.extremals] == [round(costs[0], 3), round(costs[1], 3)]
+    assert sphere.info["best_start"] == 0
 
 
 def test_body_123_minimum_is_the_cheapest_euler_representative(body123, rigid123):

@@ -99,7 +99,8 @@ def euler_matrix(psi: float, theta: float, phi: float) -> np.ndarray:
     Its body angular velocity ω = (RᵀṘ)^∨ is Ψ(q) q̇ with the rows of
     :func:`bhutils.examples.rigid_body`'s Ψ.
 
-    >>> bool(np.allclose(euler_matrix(0.3, 0, 0), [[np.cos(0.3), -np.sin(0.3), 0], [np.sin(0.3), np.cos(0.3), 0], [0, 0, 1]]))
+    >>> c, s = np.cos(0.3), np.sin(0.3)
+    >>> bool(np.allclose(euler_matrix(0.3, 0, 0), [[c, -s, 0], [s, c, 0], [0, 0, 1]]))
     True
     """
     return _rz(float(psi)) @ _ry(float(theta)) @ _rx(float(phi))
@@ -442,6 +443,15 @@ def _eigen_path(q0, alpha, n, T, bump=None):
     return qfun
 
 
+def _distinct(costs, rel: float = 1e-6) -> list:
+    """The distinct local minima among the start costs, cheapest first: {cost, start, solution=None}."""
+    out = []
+    for i, c in sorted((ic for ic in enumerate(costs) if np.isfinite(ic[1])), key=lambda ic: ic[1]):
+        if not out or abs(c - out[-1]["cost"]) > rel * abs(c):
+            out.append({"cost": float(c), "start": i, "solution": None})
+    return out
+
+
 def solve_attitude_direct(inertia, T, R0, R1, omega0=(0.0, 0.0, 0.0), omega1=(0.0, 0.0, 0.0), *,
                           intervals: int = 8, max_intervals: int = 256, starts: int = 6, seed: int = 0,
                           tol: float = 1e-10, rel_tol: float = 1e-8, residual_tol: float = 1e-8,
@@ -483,10 +493,13 @@ def solve_attitude_direct(inertia, T, R0, R1, omega0=(0.0, 0.0, 0.0), omega1=(0.
         States :data:`QUATERNION` (q₀..q₃) and :data:`OMEGA` on the mesh (interval
         ends and LG points), ``sol(t)`` the collocation polynomials, controls
         ``M_x, M_y, M_z``, the cost, and ``info``: ``method`` ("attitude-direct"),
-        ``intervals``, ``degree``, ``start_costs`` (each start's cost on the first
-        grid, NaN where it failed), ``best_start``, ``costs`` (one per grid),
+        ``intervals`` (the final grid), ``degree``, ``start_costs`` (each start's
+        cost on the first grid, NaN where it failed), ``best_start`` (the first
+        start reaching the cheapest minimum), ``costs`` (one per grid),
         ``end_residual``, ``norm_residual``, ``rotation_angle`` (the angle α of
-        R₀ᵀR₁), ``iterations`` and ``time``.  ``converged`` is True: otherwise
+        R₀ᵀR₁), ``end_cover`` (+1 if q(T) = q₁, −1 if q(T) = −q₁), ``iterations``
+        and ``time``; ``extremals`` the distinct minima the starts reached,
+        cheapest first.  ``converged`` is True: otherwise
         :class:`~bhutils.errors.ConvergenceError` is raised.
 
     Raises
@@ -546,15 +559,18 @@ def solve_attitude_direct(inertia, T, R0, R1, omega0=(0.0, 0.0, 0.0), omega1=(0.
         raise ConvergenceError(
             f"no start of the SO(3) collocation converged on N = {intervals} (IPOPT: {st.get('return_status')}); "
             "try more starts, a finer grid (intervals=…) or a larger max_iter")
-    best = int(np.nanargmin(start_costs))
+    cheapest = np.nanmin(start_costs)
+    best = next(i for i, c in enumerate(start_costs) if c <= cheapest + 1e-9 * abs(cheapest))  # first to reach it
     cost, v = min(results, key=lambda r: r[0])
     costs = [cost]
-    settled = False
+    settled, failed = False, ""
     while 2 * grid.N <= max_intervals:
         finer = _Grid(Iv, T, 2 * grid.N, int(degree), float(tol), int(max_iter))
         v_new, c_new, ok, st = finer.solve(finer.guess_from(grid, v), x0, w1, q1)
         iterations += int(st.get("iter_count", 0))
         if not ok:
+            failed = (f"IPOPT failed on the refined grid N = {finer.N} ({st.get('return_status')}); "
+                      "try a larger max_iter or a looser tol")
             break
         grid, v = finer, v_new
         costs.append(c_new)
@@ -569,8 +585,8 @@ def solve_attitude_direct(inertia, T, R0, R1, omega0=(0.0, 0.0, 0.0), omega1=(0.
     norm_res = float(np.max(np.abs(np.linalg.norm(ends, axis=1) - 1)))
     qT = Xend[:4]
     end_res = float(np.linalg.norm(quaternion_multiply(quaternion_conjugate(q1), qT)[1:]))
-    reasons = []
-    if not settled:
+    reasons = [failed] if failed else []
+    if not settled and not failed:
         reasons.append(f"the cost did not settle to {rel_tol:g} (relative) by N = {grid.N} (costs {costs}); "
                        "raise max_intervals or loosen rel_tol")
     if end_res > residual_tol:
@@ -585,9 +601,7 @@ def solve_attitude_direct(inertia, T, R0, R1, omega0=(0.0, 0.0, 0.0), omega1=(0.
               "best_start": best, "costs": costs, "end_residual": end_res, "norm_residual": norm_res,
               "rotation_angle": float(alpha), "iterations": iterations, "end_cover": int(np.sign(qT @ q1)),
               "time": time.perf_counter() - t_begin},
-        extremals=[{"cost": c, "start": i, "solution": None} for i, c in sorted(enumerate(start_costs),
-                                                                                 key=lambda ic: ic[1])
-                   if np.isfinite(c)],
+        extremals=_distinct(start_costs),
         T=T, start=dict(zip(states, map(float, x0))), end=dict(zip(OMEGA, map(float, w1))), tol=float(tol),
         solver_success=True,
     )
