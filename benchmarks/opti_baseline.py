@@ -12,12 +12,16 @@ Solver
     ``fatrop`` (shipped with CasADi; an interior-point method that factorises
     the KKT system stage by stage with a Riccati recursion; its structure is
     detected from the stage-wise ordering of variables and constraints) is the
-    default: on every problem it returns IPOPT's cost to 1e-15 and was
-    1.5–5 times faster than IPOPT with MUMPS (``--compare-options`` times all
-    the variants tried side by side: IPOPT with bounds or with parameters, with
-    ``mu_init``, ``mu_strategy``, a looser ``tol``, L-BFGS, ``sqpmethod`` with
-    ``qrqp``, an ``Opti`` formulation with ``opti.parameter`` end points, and
-    fatrop).  ``Baseline(..., solver="ipopt")`` is the IPOPT baseline.
+    default: on every problem it returns IPOPT's cost to 1e-15, failed on none of
+    40 moved end points per problem, and took 1.5–3 times less CPU time than
+    IPOPT with MUMPS (``--compare-options`` times all the variants tried side
+    by side: IPOPT with bounds or with parameters, with ``mu_init``,
+    ``mu_strategy``, a looser ``tol``, L-BFGS, ``sqpmethod`` with ``qrqp``, an
+    ``Opti`` formulation with ``opti.parameter`` end points as in the issue, and
+    fatrop).  ``Baseline(..., solver="ipopt")`` is the IPOPT baseline.  The one
+    case where fatrop fails and IPOPT does not is the plate–ball's turn in place
+    at its exact nominal end points, whose minimisers form a one-parameter
+    family (the KKT matrix is singular there).
 
 Initial guess
     Each call is an honest single solve from the default guess, nothing reused
@@ -85,7 +89,7 @@ class Problem:
     rest), or ``move`` a function doing it.  ``bump`` lists fixed bumps (state
     index, amplitude A, harmonic k) added to the straight-line guess of the
     coordinates, A sin(kπβ(t)), where the straight line is a singular point of
-    the constraints; β is the blend of the end points (below).  For dynamic
+    the constraints; β is the blend of the end points (``Baseline._path``).  For dynamic
     problems ``kinematics(q, q̇)`` gives the velocity states of a guessed path
     and ``nq`` counts the coordinates (the first states).
     """

@@ -29,7 +29,7 @@ The bhutils systems beyond the paper are built with the current public API
 one small function per system (``car_setup``, ``plate_ball_setup``,
 ``sleigh_setup``, ``martinet_setup``).
 
-Usage: python benchmarks/solve_times.py [--runs 7] [--only car sleigh] [--moves generic] [--markdown FILE]
+Usage: python benchmarks/solve_times.py [--runs 9] [--only car sleigh] [--moves generic] [--markdown FILE] [--json FILE]
 """
 
 from __future__ import annotations
@@ -325,7 +325,7 @@ def markdown(rows, runs, moves) -> str:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=7, help="repeats on moved end points (≥ 5)")
+    ap.add_argument("--runs", type=int, default=9, help="repeats on moved end points (≥ 5)")
     ap.add_argument("--only", nargs="*", default=None, help="problem keys (default: all of opti_baseline.PROBLEMS)")
     ap.add_argument("--moves", choices=("problem", "generic"), default="problem")
     ap.add_argument("--seed", type=int, default=0)

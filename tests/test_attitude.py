@@ -202,10 +202,10 @@ def test_body_123_minimum_is_the_cheapest_euler_representative(body123, rigid123
     E = rigid123
     psi = E.basis.q[0]
     chart = []
-    for end_psi in (math.pi, -math.pi):
+    for end_psi, N in ((math.pi, 32), (-math.pi, 64)):  # the short way θ nears −π/2: a finer grid
         end = dict(E.end)
         end[psi] = end_psi
-        chart.append(solve_direct(E, end=end, intervals=64, details=False).cost)  # θ nears −π/2
+        chart.append(solve_direct(E, end=end, intervals=N, details=False).cost)
     assert abs(chart[0] - 274.7537) < 5e-5 and abs(chart[1] - 247.1696) < 5e-5
     assert abs(body123.cost - min(chart)) < 1e-8 * body123.cost
     assert max(body123.info["start_costs"]) > body123.cost + 20  # some start went the long way
