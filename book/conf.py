@@ -48,14 +48,19 @@ extensions = [
 ]
 
 # -- MyST ------------------------------------------------------------------------
-myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist"]
+myst_enable_extensions = bhbook.MYST_EXTENSIONS
 myst_heading_anchors = 3
 numfig = True  # {numref} to figures, tables and code
 
 # -- Notebook execution (myst-nb) ----------------------------------------------
-# "force": outputs must come from the library as it is now, a cache keyed on
-# the cell sources alone would keep stale results after a library change.
-nb_execution_mode = "force"
+# "cache": every notebook executes once per state of the sources.  The
+# jupyter-cache lives in _build/.jupyter_cache/<key>, where <key> hashes the
+# library, the pinned environment and the kernel (bhbook.execution_key), and
+# jupyter-cache itself matches each notebook by its code cells; so a library
+# change or a code change re-executes, and nothing stale is ever rendered.
+# `make test` fills that cache from the nbval run (tests/conftest.py), so its
+# book step executes nothing; `make book` alone executes what is missing.
+nb_execution_mode = "cache"
 nb_execution_timeout = 600
 nb_execution_raise_on_error = True
 nb_execution_show_tb = True

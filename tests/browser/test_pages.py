@@ -15,22 +15,12 @@ from __future__ import annotations
 
 import functools
 import http.server
-import json
-import os
-import shutil
-import tempfile
 import threading
-from pathlib import Path
-from urllib.parse import urlsplit
 
 import pytest
+from chromium import REQUIRED, ROOT, driver, is_local, requested_urls, save_screenshot  # noqa: F401
 
-ROOT = Path(__file__).resolve().parents[2]
 HTML = ROOT / "book" / "_build" / "html"
-SHOTS = ROOT / "book" / "_build" / "screenshots"
-CHROMIUM = "/usr/bin/chromium"
-CHROMEDRIVER = "/usr/bin/chromedriver"
-REQUIRED = os.environ.get("BH_BROWSER_CHECK") == "1"
 
 PAGES = sorted(
     p.relative_to(HTML).as_posix()
@@ -42,14 +32,6 @@ if not PAGES:
     if REQUIRED:
         raise RuntimeError(f"no HTML pages in {HTML}: build the book first (make book)")
     pytest.skip("the book is not built (make book)", allow_module_level=True)
-
-# Selenium must take the Debian chromedriver; if it ever tried its manager
-# (which downloads drivers) this makes the attempt fail loudly instead.
-os.environ["SE_MANAGER_PATH"] = "/bin/false"
-os.environ.setdefault("SE_AVOID_STATS", "true")
-
-from selenium import webdriver  # noqa: E402
-from selenium.webdriver.chrome.service import Service  # noqa: E402
 
 # Runs in the page after load; resolves with what the checks need.
 PAGE_PROBE = r"""
@@ -100,61 +82,6 @@ def server():
     httpd.server_close()
 
 
-@pytest.fixture(scope="module")
-def driver():
-    for exe in (CHROMIUM, CHROMEDRIVER):
-        if not Path(exe).is_file():
-            pytest.fail(f"{exe} is missing: apt-get install chromium chromium-driver")
-    profile = tempfile.mkdtemp(prefix="bh-chromium-")
-    options = webdriver.ChromeOptions()
-    options.binary_location = CHROMIUM
-    for flag in (
-        "--headless=new",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--disable-dev-shm-usage",
-        "--window-size=1280,1400",
-        f"--user-data-dir={profile}",
-        # Anything not on 127.0.0.1 fails at once (and is then reported
-        # below) rather than waiting for a network that is not there.
-        "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
-    ):
-        options.add_argument(flag)
-    options.set_capability("goog:loggingPrefs", {"browser": "ALL", "performance": "ALL"})
-    chrome = webdriver.Chrome(options=options, service=Service(executable_path=CHROMEDRIVER))
-    chrome.set_script_timeout(60)
-    chrome.set_page_load_timeout(60)
-    # Chromium's own start page loads chrome:// resources; start from blank.
-    chrome.get("about:blank")
-    chrome.get_log("performance")
-    yield chrome
-    chrome.quit()
-    shutil.rmtree(profile, ignore_errors=True)
-
-
-def _requested_urls(chrome) -> list[str]:
-    urls = []
-    for entry in chrome.get_log("performance"):
-        message = json.loads(entry["message"])["message"]
-        if message["method"] == "Network.requestWillBeSent":
-            urls.append(message["params"]["request"]["url"])
-        elif message["method"] == "Network.webSocketCreated":
-            urls.append(message["params"]["url"])
-    return urls
-
-
-def _is_local(url: str) -> bool:
-    parts = urlsplit(url)
-    if parts.scheme in ("data", "blob", "about"):
-        return True
-    return parts.scheme in ("http", "https", "ws") and parts.hostname == "127.0.0.1"
-
-
 @pytest.mark.parametrize("page", PAGES)
 def test_page(page, server, driver):
     driver.get_log("performance")  # drop what earlier pages left
@@ -162,11 +89,10 @@ def test_page(page, server, driver):
     driver.get(f"{server}/{page}")
     result = driver.execute_async_script(PAGE_PROBE)
 
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    driver.save_screenshot(str(SHOTS / (page.removesuffix(".html").replace("/", "__") + ".png")))
+    save_screenshot(driver, page.removesuffix(".html").replace("/", "__"))
 
     console = [e["message"] for e in driver.get_log("browser") if e["level"] == "SEVERE"]
-    outside = [u for u in _requested_urls(driver) if not _is_local(u)]
+    outside = [u for u in requested_urls(driver) if not is_local(u)]
 
     problems = []
     if result.get("error"):
