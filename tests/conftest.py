@@ -24,6 +24,7 @@ group, so they run in order on one worker, in one kernel.
 
 from __future__ import annotations
 
+import os
 import sys
 import unittest.mock
 from pathlib import Path
@@ -31,12 +32,15 @@ from pathlib import Path
 import nbformat
 import nbval.plugin
 import pytest
+from jupyter_cache.base import CacheBundleIn
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "book" / "_ext"))
 
 import bhbook  # noqa: E402  (book/_ext/bhbook.py, needs the path above)
 
-BUILD_DIR = bhbook.ROOT / "book" / "_build"
+# The book's build directory, whose .jupyter_cache the book reads (the
+# Makefile's; tests/test_execution_cache.py points it elsewhere).
+BUILD_DIR = Path(os.environ.get("BH_BOOK_BUILD_DIR") or bhbook.ROOT / "book" / "_build")
 
 
 class MystNotebook(nbval.plugin.IPyNbFile):
@@ -87,8 +91,6 @@ class MystNotebook(nbval.plugin.IPyNbFile):
         reply = self.kernel.kc.kernel_info(reply=True, timeout=30)
         nb.metadata["language_info"] = reply["content"]["language_info"]
         nbformat.validate(nb)
-        from jupyter_cache.base import CacheBundleIn
-
         with bhbook.locked_cache(bhbook.execution_cache_path(BUILD_DIR)) as cache:
             cache.cache_notebook_bundle(
                 CacheBundleIn(nb, str(self.path), data={"execution_seconds": self.seconds}),
