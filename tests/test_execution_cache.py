@@ -120,6 +120,7 @@ def test_the_key_follows_the_library_not_the_prose(tmp_path):
 def test_caches_of_other_keys_are_removed(tmp_path):
     old = tmp_path / bhbook.CACHE_DIRNAME / "0123456789abcdef"
     old.mkdir(parents=True)
+    (old.parent / f"{old.name}.lock").touch()
     current = bhbook.execution_cache_path(tmp_path)
-    assert current.parent == old.parent and not old.exists()
+    assert current.parent == old.parent and not list(old.parent.iterdir())
     shutil.rmtree(tmp_path / bhbook.CACHE_DIRNAME)

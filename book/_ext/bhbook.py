@@ -105,8 +105,12 @@ def execution_cache_path(build_dir: Path, root: Path = ROOT) -> Path:
     path = base / execution_key(root)
     if base.is_dir():
         for old in base.iterdir():
-            if old.is_dir() and old.name != path.name:
+            if old.name in (path.name, f"{path.name}.lock"):
+                continue
+            if old.is_dir():
                 shutil.rmtree(old, ignore_errors=True)
+            elif old.suffix == ".lock":
+                old.unlink(missing_ok=True)
     return path
 
 
