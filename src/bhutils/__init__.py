@@ -35,11 +35,14 @@ from .mechanics import (
     quasi_lagrangian,
 )
 from .vector_fields import constraint_basis, control_basis
+from .report import Table, markdown_table
 from .system import ControlProblem, FirstOrderSystem, MassMatrixNumericSystem, NumericSystem
 
 __all__ = [
     "QuasiBasis",
     "control_basis",
+    "markdown_table",
+    "Table",
     "constraint_basis",
     "hamel_coefficients",
     "transpositional_residual",

@@ -54,8 +54,9 @@ from collections.abc import Sequence
 import numpy as np
 import sympy as sp
 
-from .errors import BHError, ConvergenceError, ShapeError, check_horizon
-from .solution import Solution
+from .errors import BHError, ConvergenceError, ShapeError
+from .validation import check_horizon
+from .solution import Check, Solution, finalize
 
 __all__ = [
     "euler_matrix",
@@ -585,29 +586,29 @@ def solve_attitude_direct(inertia, T, R0, R1, omega0=(0.0, 0.0, 0.0), omega1=(0.
     norm_res = float(np.max(np.abs(np.linalg.norm(ends, axis=1) - 1)))
     qT = Xend[:4]
     end_res = float(np.linalg.norm(quaternion_multiply(quaternion_conjugate(q1), qT)[1:]))
-    reasons = [failed] if failed else []
-    if not settled and not failed:
-        reasons.append(f"the cost did not settle to {rel_tol:g} (relative) by N = {grid.N} (costs {costs}); "
-                       "raise max_intervals or loosen rel_tol")
-    if end_res > residual_tol:
-        reasons.append(f"end-rotation residual {end_res:.1e} > {residual_tol:g}; tighten tol")
-    if norm_res > residual_tol:
-        reasons.append(f"quaternion norm residual {norm_res:.1e} > {residual_tol:g}; refine the grid")
+    change = abs(costs[-1] - costs[-2]) / abs(costs[-1]) if len(costs) > 1 else float("inf")
+    checks = [Check("end-rotation residual", end_res, residual_tol, 2, "tighten tol"),
+              Check("quaternion norm residual", norm_res, residual_tol, 3, "refine the grid"),
+              Check("relative change of the cost at the last grid doubling", change if not failed else 0.0,
+                    rel_tol, 3, f"raise max_intervals or loosen rel_tol (costs {costs})")]
     states = tuple(QUATERNION) + tuple(OMEGA)
     sol = Solution(
-        t=t, x=x, states=states, sol=grid.state_function(v), controls=dict(zip(_TORQUES, W)), cost=float(cost),
-        converged=not reasons, reason="; ".join(reasons), message="; ".join(reasons) or "converged",
+        t=t, x=x, states=states, sol=grid.state_function(v), controls=dict(zip(_TORQUES, W)),
+        attempt_cost=float(cost),
         info={"method": "attitude-direct", "intervals": grid.N, "degree": int(degree), "start_costs": start_costs,
               "best_start": best, "costs": costs, "end_residual": end_res, "norm_residual": norm_res,
               "rotation_angle": float(alpha), "iterations": iterations, "end_cover": int(np.sign(qT @ q1)),
               "time": time.perf_counter() - t_begin},
         extremals=_distinct(start_costs),
         T=T, start=dict(zip(states, map(float, x0))), end=dict(zip(OMEGA, map(float, w1))), tol=float(tol),
-        solver_success=True,
+        solver_success=not failed,
     )
+    sol.verification = {"method": "end rotation and quaternion norm residuals; cost settled under grid doubling"}
     sol.boundary_residuals = {s: {"start": float(x[i, 0] - x0[i])} for i, s in enumerate(states)}
     for i, s in enumerate(OMEGA):
         sol.boundary_residuals[s]["end"] = float(x[4 + i, -1] - w1[i])
+    finalize(sol, checks, solver_message=failed)
+    reasons = [] if sol.converged else [sol.reason]
     if reasons:
         raise ConvergenceError("solve_attitude_direct: " + sol.reason, solution=sol)
     return sol

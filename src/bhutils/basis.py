@@ -364,6 +364,27 @@ class QuasiBasis:
         if Phi is None:
             self.Phi = _simplify_matrix(self.Psi.inv(), simplify)
 
+    def numeric(self, expr, args: Sequence, values: Mapping | None = None):
+        """A NumPy function of ``expr`` (an expression or matrix) with the parameters given numbers.
+
+        ``args`` are the argument groups, e.g. ``[B.q, B.qdot]``; ``values`` gives
+        every parameter a number.  For the maps the chapters evaluate along a
+        solution: u = Ψ(q) q̇, q̇ = Φ u, the constraint residuals Ψ^σ(q) q̇.
+
+        >>> import sympy as sp
+        >>> x, y, z = sp.symbols("x y z")
+        >>> B = QuasiBasis([x, y, z], [[y, -x, -1], [1, 0, 0], [0, 1, 0]], 1)
+        >>> u = B.numeric(B.Psi * sp.Matrix(B.qdot), [B.q, B.qdot])
+        >>> [float(v) for v in u([0.0, 1.0, 0.0], [1.0, 0.0, 1.0]).ravel()]
+        [0.0, 1.0, 0.0]
+        """
+        values = dict(values or {})
+        missing = [p for p in self.parameters if p not in values]
+        if missing:
+            raise SymbolError(f"numeric() needs numbers for the parameters {sorted(map(str, missing))}")
+        e = expr.subs(values) if hasattr(expr, "subs") else sp.sympify(expr).subs(values)
+        return sp.lambdify([list(g) for g in args], e, modules="numpy")
+
     @classmethod
     def from_vector_fields(cls, coordinates, fields, controls=None, **kwargs) -> "QuasiBasis":
         """The basis of a control system q̇ = Σ g_I(q) w^I; see :func:`bhutils.vector_fields.control_basis`."""
