@@ -240,7 +240,8 @@ def test_unsettled_grid_raises_with_the_attempt():
         solve_attitude_direct((1, 1, 1), 1.0, np.eye(3), R1, starts=1, intervals=4, max_intervals=4)
     attempt = info.value.solution
     assert attempt is not None and not attempt.converged
-    assert abs(attempt.cost - 6 * axis_angle(R1)[0] ** 2) < 1e-3 * attempt.cost
+    assert np.isnan(attempt.cost)  # not a result: the value of the attempt is kept apart
+    assert abs(attempt.attempt_cost - 6 * axis_angle(R1)[0] ** 2) < 1e-3 * attempt.attempt_cost
 
 
 def test_no_converged_start_raises():

@@ -589,7 +589,7 @@ def solve_attitude_direct(inertia, T, R0, R1, omega0=(0.0, 0.0, 0.0), omega1=(0.
     change = abs(costs[-1] - costs[-2]) / abs(costs[-1]) if len(costs) > 1 else float("inf")
     checks = [Check("end-rotation residual", end_res, residual_tol, 2, "tighten tol"),
               Check("quaternion norm residual", norm_res, residual_tol, 3, "refine the grid"),
-              Check("relative change of the cost at the last grid doubling", change if not failed else 0.0,
+              Check("the cost has not settled (relative change at the last grid doubling)", change if not failed else 0.0,
                     rel_tol, 3, f"raise max_intervals or loosen rel_tol (costs {costs})")]
     states = tuple(QUATERNION) + tuple(OMEGA)
     sol = Solution(

@@ -52,6 +52,8 @@ FLAGS = {
                     "(a kernel of the Newton system that moves the path)",
     "ill-conditioned-multipliers": "the multipliers are poorly determined (condition number of the Newton "
                                    "system above 1e10), although the path and cost are",
+    "holonomic-constraint": "the constraints are not completely nonholonomic (Chow's condition fails): the motion "
+                            "stays on a leaf and some multipliers are not determined; the path and cost are",
 }
 
 

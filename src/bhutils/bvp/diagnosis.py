@@ -5,11 +5,14 @@ be solved as posed, each with the cause and the next step:
 
 * Ψ singular at the start or end point (the chart degenerates there: e.g. the
   falling disc's θ = 0, where φ and ψ turn about the same axis);
-* constraints that are not completely nonholonomic: if the admissible fields
-  and their iterated Lie brackets do not span every direction (Chow's
-  condition; for an involutive distribution, γ^σ_{IJ} = 0, the constraints
-  are integrable, e.g. d(xy − z) = 0), the motion stays on a leaf, some
-  multipliers are not determined and the Newton system is singular.
+and :func:`nonholonomic_rank` finds constraints that are not completely
+nonholonomic: if the admissible fields and their iterated Lie brackets do not
+span every direction (Chow's condition; for an involutive distribution,
+γ^σ_{IJ} = 0, the constraints are integrable, e.g. d(xy − z) = 0), the motion
+stays on a leaf, n − r multipliers are not determined and end points off the
+start's leaf are unreachable.  Such a solve is not refused (on the leaf its
+path is determined): a result carries the flag ``"holonomic-constraint"``, a
+failure names the cause.
 
 :func:`explain` turns a failed search into a message that names the likely
 cause — a chart singularity on the path, multipliers growing without bound
@@ -23,7 +26,7 @@ import sympy as sp
 
 from ..errors import SingularError
 
-__all__ = ["precheck", "explain", "bracket_rank"]
+__all__ = ["precheck", "explain", "bracket_rank", "nonholonomic_rank"]
 
 
 def _psi_function(model, basis):
@@ -119,19 +122,16 @@ def precheck(tp) -> None:
                 "coordinates). Move the end point off the singular set, or describe the system in coordinates "
                 "that are regular there."
             )
-    if system.multipliers and system.kind in ("kinematic", "dynamic") and basis.m:
-        key = ("bracket_rank", tuple(sorted((str(k), v) for k, v in tp.cp.parameters.items())))
-        r = tp.model._cached(key, lambda: bracket_rank(basis, tp.cp.parameters))
-        if r < basis.n:
-            raise SingularError(
-                f"the constraints are not completely nonholonomic: the admissible vector fields and all their "
-                f"Lie brackets span only {r} of the {basis.n} directions (Chow's condition fails; for r = n − m "
-                "the distribution is involutive, γ^σ_IJ = 0, and the constraints are integrable, i.e. holonomic). "
-                "The motion stays on an r-dimensional leaf, so n − r multipliers cannot be determined and the "
-                "two-point problem is singular. Eliminate the holonomic part by choosing coordinates on the leaf "
-                "(solve the integrable constraint for one coordinate), and check that the end point lies on the "
-                "start's leaf."
-            )
+
+
+def nonholonomic_rank(tp) -> int | None:
+    """The bracket rank of the system's constraint distribution (cached per model and parameters); None if n/a."""
+    system = tp.system
+    basis = system.basis
+    if basis is None or not basis.m or not system.multipliers or system.kind not in ("kinematic", "dynamic"):
+        return None
+    key = ("bracket_rank", tuple(sorted((str(k), v) for k, v in tp.cp.parameters.items())))
+    return tp.model._cached(key, lambda: bracket_rank(basis, tp.cp.parameters))
 
 
 def explain(tp, search) -> str:
@@ -142,6 +142,13 @@ def explain(tp, search) -> str:
             + (f"; the last failure: {reasons[-1]}" if reasons else ""))
     causes = []
     system = tp.system
+    r = nonholonomic_rank(tp)
+    if r is not None and r < tp.system.basis.n:
+        causes.append(f"the constraints are not completely nonholonomic: the admissible vector fields and their Lie "
+                      f"brackets span only {r} of {tp.system.basis.n} directions (Chow's condition fails; an involutive "
+                      "distribution, γ^σ_IJ = 0, is integrable), so the motion stays on a leaf through the start and "
+                      "an end point off it is unreachable. Eliminate the holonomic constraint by choosing coordinates "
+                      "on the leaf (solve it for one coordinate), and check that the end point lies on the start's leaf")
     mu_rows = [i for i, s in enumerate(system.states) if s in set(system.multipliers) | set(system.costates)]
     if mu_rows and any(np.isfinite(a.residual) and np.max(np.abs(a.V[mu_rows])) > 1e6 for a in attempts):
         causes.append("the multipliers grew beyond 1e6 along Newton's iterations: the minimiser may be an "

@@ -8,7 +8,7 @@ import warnings
 from ..errors import BHError, ConvergenceError
 from ..solution import FLAGS, Solution
 from . import representatives
-from .diagnosis import explain, precheck
+from .diagnosis import explain, nonholonomic_rank, precheck
 from .model import TwoPoint, compile
 from .options import SolveOptions
 from .scipy_path import solve_scipy
@@ -109,6 +109,10 @@ def _solve_point(tp, guess, opts) -> Solution:
     sol.info["seeding"] = note
     if not sol.converged:
         sol.reason = explain(tp, search)
+    else:
+        r = nonholonomic_rank(tp)
+        if r is not None and r < tp.system.basis.n:
+            sol.flags = sorted(set(sol.flags) | {"holonomic-constraint"})
     return sol
 
 

@@ -196,7 +196,7 @@ def _path_rows(tp) -> np.ndarray:
     system = tp.system
     idx = {s: i for i, s in enumerate(system.states)}
     rows = {idx[s] for s in system.coordinates if s in idx} | {idx[s] for s in system.fixed_end}
-    return np.array(sorted(rows), dtype=int)
+    return np.array(sorted(rows), dtype=int) if rows else np.arange(len(system.states))
 
 
 def boundary_checks(solution: Solution, tol: float, model) -> list:
