@@ -36,12 +36,16 @@ from .mechanics import (
 )
 from .vector_fields import constraint_basis, control_basis
 from .report import Table, markdown_table
+from .sweep import Branch, Family, sweep
 from .system import ControlProblem, FirstOrderSystem, MassMatrixNumericSystem, NumericSystem
 
 __all__ = [
     "QuasiBasis",
     "control_basis",
     "markdown_table",
+    "sweep",
+    "Family",
+    "Branch",
     "Table",
     "constraint_basis",
     "hamel_coefficients",

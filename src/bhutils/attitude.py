@@ -60,6 +60,7 @@ from .solution import Check, Solution, finalize
 
 __all__ = [
     "euler_matrix",
+    "euler_angles",
     "axis_angle",
     "axis_angle_matrix",
     "quaternion_to_matrix",
@@ -105,6 +106,18 @@ def euler_matrix(psi: float, theta: float, phi: float) -> np.ndarray:
     True
     """
     return _rz(float(psi)) @ _ry(float(theta)) @ _rx(float(phi))
+
+
+def euler_angles(R) -> tuple[float, float, float]:
+    """Type-I Euler angles (ψ, θ, φ) of a rotation matrix, R = R_z(ψ) R_y(θ) R_x(φ), with θ ∈ [−π/2, π/2].
+
+    The principal representative; the others are (ψ + π, π − θ, φ + π) and 2π shifts.
+    """
+    R = check_rotation(R)
+    theta = float(np.arcsin(np.clip(-R[2, 0], -1.0, 1.0)))
+    psi = float(np.arctan2(R[1, 0], R[0, 0]))
+    phi = float(np.arctan2(R[2, 1], R[2, 2]))
+    return psi, theta, phi
 
 
 def _hat(v):

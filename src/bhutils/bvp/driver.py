@@ -104,7 +104,13 @@ def _solve_point(tp, guess, opts) -> Solution:
         return solve_scipy(tp, guess, opts)
     seeds, note = plan(tp, guess, opts)
     search = Search(tp, opts)
-    search.refine_all(seeds)
+    r = nonholonomic_rank(tp)
+    if r is not None and r < tp.system.basis.n and guess is None and opts.seeding == "collocation" and \
+            not any(s.kind == "collocation" for s, _ in seeds):
+        # A leaf the collocation could not reach from any start: the end point is off the start's leaf.
+        search.give_up(seeds[0][0], "no collocation start reached the end point, which lies off the start's leaf")
+    else:
+        search.refine_all(seeds)
     sol = search.result()
     sol.info["seeding"] = note
     if not sol.converged:

@@ -7,9 +7,10 @@ point of the chart that represents the same configuration.  :func:`candidates`
 lists those that can matter:
 
 * the images of the end point under the group the equivalences generate;
-* for each image and each angle coordinate, the two values nearest to its
-  start value (the nearest, and the nearest on the other side), since turning
-  a further full period can only add cost for the motions considered here.
+* for each image and each angle coordinate, the value nearest to its start
+  value, and also the nearest on the other side when the nearest is at least
+  a quarter period away (e.g. ψ(1) = π and ψ(1) = −π); values a further full
+  period away are not considered.
 
 :func:`search` bounds them by cost: each candidate gets one coarse collocation
 (the same cheap NLP the seeding uses); only candidates within 30 % of the
@@ -77,7 +78,9 @@ def candidates(tp, opts) -> list[dict]:
                 P, s0 = periods[c], tp.start.get(c, 0.0)
                 v0 = v - P * round((v - s0) / P)
                 v1 = v0 - P if v0 >= s0 else v0 + P
-                choices.append((v0, v1))
+                # The other side only when the nearest is at least a quarter period away: otherwise it is
+                # more than three quarters of a turn further in that angle alone.
+                choices.append((v0, v1) if abs(v0 - s0) >= P / 4 else (v0,))
             else:
                 choices.append((v,))
         for combo in itertools.product(*choices):

@@ -83,6 +83,12 @@ class Search:
         for seed, use_continuation in seeds:
             self.run(seed, use_continuation)
 
+    def give_up(self, seed, reason: str) -> None:
+        """Record a seed as failed without refining it (the problem is known to be unsolvable)."""
+        M = self.opts.segments
+        self.attempts.append(Attempt(seed=seed, V=seed.nodes(self.tp, M), M=M, K=self.opts.steps, ok=False,
+                                     reason=reason, strategy="not refined"))
+
     def run(self, seed, use_continuation: bool) -> None:
         """Take one seed through refinement and its escalations; record the attempt."""
         tp, opts = self.tp, self.opts
