@@ -28,10 +28,10 @@ Quasi-velocities, constraint rows first (m = 5):
 
 Keeping expressions small
 -------------------------
-Written out, the front contact's velocity has hundreds of operations, and the
-Boltzmann–Hamel equations built from it have millions: substituting the
-geometry before differentiating is what makes the bicycle's equations
-notorious.  Here the geometry enters through *named functions* of the shape
+Written out, the front contact's velocity has hundreds of operations and its
+derivatives grow fast (a second derivative of the yaw coefficient Y_φ has
+1.5·10⁵); substituting the geometry before differentiating is what makes the
+bicycle's equations notorious.  Here the geometry enters through *named functions* of the shape
 (φ, θ_B, δ): the constraint coefficients f, Y_φ, …, F_R, the entries T_ij of
 the kinetic energy's matrix and the potential V.  Each is a
 :class:`ShapeFunction` with a known definition (:attr:`Bicycle.definitions`);
@@ -75,7 +75,6 @@ __all__ = [
     "LinearisedBicycle",
     "whipple_bicycle",
     "linearised_benchmark",
-    "eigenvalues",
     "critical_speeds",
 ]
 
@@ -93,10 +92,10 @@ BENCHMARK_PARAMETERS: dict[str, object] = {
     "r_F": "0.35", "m_F": "3", "I_Fxx": "0.1405", "I_Fyy": "0.28",
 }
 
-#: The benchmark's published results, for comparison only (nothing in bhutils uses them):
-#: the coefficient matrices of M q̈ + v C1 q̇ + (g K0 + v² K2) q = 0 for q = (φ, δ)
-#: (Meijaard et al. 2007, eq. 5.3, 14 decimals) and the speeds at which the weave and
-#: capsize modes change stability (§5.3, 6 decimals).
+#: The benchmark's published results for those parameters, for comparison only (nothing in
+#: bhutils uses them): the coefficient matrices of M q̈ + v C1 q̇ + (g K0 + v² K2) q = 0 for
+#: q = (φ, δ), to 14 decimals, and the speeds at which the weave and capsize modes change
+#: stability, to 6 decimals (Meijaard et al. 2007).
 BENCHMARK_PUBLISHED: dict[str, object] = {
     "M": [[80.81722, 2.31941332208709], [2.31941332208709, 0.29784188199686]],
     "C1": [[0.0, 33.86641391492494], [-0.85035641456978, 1.68540397397560]],
@@ -107,7 +106,6 @@ BENCHMARK_PUBLISHED: dict[str, object] = {
 }
 
 _EVAL_DIGITS = 30
-
 
 
 # --------------------------------------------------------------- named functions
@@ -394,8 +392,7 @@ class _BicycleBasis(QuasiBasis):
 
     def constrain(self, expr):
         zero = {s: 0 for s in self.u[: self.m] + self.a[: self.m] + self.jerk[: self.m]}
-        expr = sp.sympify(expr)
-        return expr.xreplace(zero)
+        return sp.sympify(expr).xreplace(zero)
 
 
 def _yaw_simplifier(psi: sp.Symbol) -> Callable[[sp.Expr], sp.Expr]:
@@ -520,7 +517,7 @@ class LinearisedBicycle:
     Attributes
     ----------
     M, C1, K0, K2 : numpy.ndarray
-        2×2, rows and columns (roll, steer), as in Meijaard et al. (2007, eq. 5.3).
+        2×2, rows and columns (roll, steer), as in Meijaard et al. (2007).
     g : float
         Gravity used by :meth:`eigenvalues`.
     seconds : dict
@@ -535,6 +532,8 @@ class LinearisedBicycle:
     terms : BHTerms
         The Boltzmann–Hamel equations ``M a + h = Q`` (free quasi-velocities u₆, u₇, u₈).
     bicycle : Bicycle
+    speeds, v_weave, v_capsize
+        The weave and capsize speeds (:func:`critical_speeds`), computed when first asked for.
     """
 
     M: np.ndarray
@@ -548,55 +547,76 @@ class LinearisedBicycle:
     bicycle: Bicycle = field(repr=False, compare=False)
 
     def state_matrix(self, v: float) -> np.ndarray:
-        """A(v) of ẋ = A x, x = (φ, δ, φ̇, δ̇)."""
+        """A(v) of ẋ = A x for x = (φ, δ, φ̇, δ̇)."""
         Minv = np.linalg.inv(self.M)
         K = self.g * self.K0 + v * v * self.K2
         return np.block([[np.zeros((2, 2)), np.eye(2)], [-Minv @ K, -Minv @ (v * self.C1)]])
 
-    def eigenvalues(self, v: float) -> np.ndarray:
-        """The four eigenvalues at forward speed v, sorted by real part (descending)."""
-        lam = np.linalg.eigvals(self.state_matrix(v))
+    def eigenvalues(self, v):
+        """The four eigenvalues at forward speed v [m/s], sorted by real part (largest first).
+
+        ``v`` may be an array of speeds; the result then has one row per speed.
+        """
+        if np.ndim(v):
+            return np.array([self.eigenvalues(float(s)) for s in np.ravel(v)])
+        lam = np.linalg.eigvals(self.state_matrix(float(v)))
         return lam[np.argsort(-lam.real, kind="stable")]
 
-    def critical_speeds(self, v_max: float = 10.0, step: float = 0.01) -> dict:
-        """The speeds at which the largest real part of an eigenvalue changes sign.
+    @cached_property
+    def speeds(self) -> dict:
+        """``{"weave": v_w, "capsize": v_c}`` by :func:`critical_speeds`."""
+        return critical_speeds(self.eigenvalues)
 
-        Scans [step, v_max] and refines each sign change with ``scipy.optimize.brentq``.
-        Returns ``{"weave": v_w, "capsize": v_c}``: the weave speed is where an oscillatory
-        pair (nonzero imaginary part) becomes stable, the capsize speed where a real
-        eigenvalue becomes unstable.  Raises :class:`BHError` if either is missing.
-        """
-        return critical_speeds(self.eigenvalues, v_max=v_max, step=step)
+    @property
+    def v_weave(self) -> float:
+        """The speed above which the weave mode is stable."""
+        return self.speeds["weave"]
+
+    @property
+    def v_capsize(self) -> float:
+        """The speed above which the capsize mode is unstable."""
+        return self.speeds["capsize"]
 
 
 def critical_speeds(eigenvalues: Callable[[float], np.ndarray], v_max: float = 10.0,
                     step: float = 0.01) -> dict:
-    """Weave and capsize speeds of an eigenvalue function of the speed (see LinearisedBicycle)."""
+    """The weave and capsize speeds: where the largest real part of an eigenvalue changes sign.
+
+    Scans (0, v_max] in steps of ``step`` and refines each sign change with
+    ``scipy.optimize.brentq``.  The weave speed is a change from growth to decay at which
+    the critical eigenvalues are an oscillatory pair; the capsize speed one from decay to
+    growth through a real eigenvalue.
+
+    Parameters
+    ----------
+    eigenvalues : callable
+        v ↦ the eigenvalues at speed v, sorted by real part, largest first.
+
+    Raises
+    ------
+    BHError
+        If either speed is missing: the bicycle is then not self-stable below ``v_max``.
+    """
     from scipy.optimize import brentq
 
     def growth(v):
         return float(np.max(eigenvalues(v).real))
 
-    speeds = np.arange(step, v_max + step / 2, step)
-    rates = np.array([growth(v) for v in speeds])
+    grid = np.arange(step, v_max + step / 2, step)
+    rates = np.array([growth(v) for v in grid])
     found: dict = {}
     for k in np.flatnonzero(np.sign(rates[:-1]) != np.sign(rates[1:])):
-        v = brentq(growth, speeds[k], speeds[k + 1], xtol=1e-14, rtol=1e-15)
-        critical = eigenvalues(v)[0]
-        kind = "weave" if rates[k] > 0 > rates[k + 1] and abs(critical.imag) > 1e-6 else (
-            "capsize" if rates[k] < 0 < rates[k + 1] and abs(critical.imag) <= 1e-6 else None)
-        if kind and kind not in found:
-            found[kind] = v
-    missing = {"weave", "capsize"} - set(found)
+        v = brentq(growth, grid[k], grid[k + 1], xtol=1e-14, rtol=4 * np.finfo(float).eps)
+        oscillatory = abs(eigenvalues(v)[0].imag) > 1e-6
+        if rates[k] > 0 > rates[k + 1] and oscillatory:
+            found.setdefault("weave", v)
+        elif rates[k] < 0 < rates[k + 1] and not oscillatory:
+            found.setdefault("capsize", v)
+    missing = sorted({"weave", "capsize"} - set(found))
     if missing:
-        raise BHError(f"no {' or '.join(sorted(missing))} speed in (0, {v_max}] m/s: the bicycle is "
-                      "not self-stable in that range; raise v_max or check the parameters")
+        raise BHError(f"no {' or '.join(missing)} speed in (0, {v_max}] m/s: the bicycle is not "
+                      "self-stable in that range; raise v_max or check the parameters")
     return found
-
-
-def eigenvalues(linearised: LinearisedBicycle, speeds) -> np.ndarray:
-    """Eigenvalues against speed: array of shape (len(speeds), 4), each row sorted by real part."""
-    return np.array([linearised.eigenvalues(float(v)) for v in np.atleast_1d(speeds)])
 
 
 def linearised_benchmark(bicycle: Bicycle | None = None) -> LinearisedBicycle:
