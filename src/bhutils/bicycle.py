@@ -26,9 +26,7 @@ Quasi-velocities, constraint rows first (m = 5):
 * u₆, u₇, u₈ = φ̇, δ̇, θ̇_R — the free quasi-velocities: roll rate, steer rate
   and rear wheel rate (the forward speed is v = −r_R θ̇_R).
 
-Keeping expressions small
--------------------------
-Written out, the front contact's velocity has hundreds of operations and its
+*Keeping expressions small.*  Written out, the front contact's velocity has hundreds of operations and its
 derivatives grow fast (a second derivative of the yaw coefficient Y_φ has
 1.5·10⁵); substituting the geometry before differentiating is what makes the
 bicycle's equations notorious.  Here the geometry enters through *named functions* of the shape
@@ -524,11 +522,12 @@ class LinearisedBicycle:
         Wall-clock seconds: ``"model"`` (building the bicycle), ``"equations"``
         (``boltzmann_hamel_terms``) and ``"linearisation"``.
     checks : dict
-        Numbers that vanish for a correct model: ``"steady"``, the largest |h_I| of the three
-        equations at the reference (upright straight running is a steady motion);
-        ``"coupling"``, the largest |M_{IR}| and |∂h_I/∂u_R| of roll and steer with the rear
-        wheel there (so the (φ, δ) equations decouple); ``"pitch"``, |dθ_B/dφ| and |dθ_B/dδ|
-        (the pitch does not change to first order); ``"symmetry"``, the asymmetry of M.
+        Numbers that vanish for a correct model: ``"steady"``, the largest magnitude of h_I
+        of the three equations at the reference (upright straight running is a steady
+        motion); ``"coupling"``, the largest magnitude of M_IR and ∂h_I/∂u_R, I = roll, steer,
+        there (so the (φ, δ) equations decouple from the rear wheel's); ``"pitch"``, that of
+        dθ_B/dφ and dθ_B/dδ (the pitch does not change to first order); ``"symmetry"``,
+        the asymmetry of M.
     terms : BHTerms
         The Boltzmann–Hamel equations ``M a + h = Q`` (free quasi-velocities u₆, u₇, u₈).
     bicycle : Bicycle
