@@ -633,10 +633,10 @@ class _BlockTriangular:
         return X
 
 
-def _dot_name(sym: sp.Symbol) -> str:
-    """'x' -> 'xdot', 'q_1' -> 'qdot_1', so that sympy typesets \\dot{q}_{1}."""
+def _dot_name(sym: sp.Symbol, mark: str = "dot") -> str:
+    """'x' -> 'xdot', 'q_1' -> 'qdot_1', so that sympy typesets \\dot{q}_{1} (``mark="ddot"``: \\ddot)."""
     base, sups, subs = split_super_sub(sym.name)
-    name = base + "dot"
+    name = base + mark
     if subs:
         name += "_" + "_".join(subs)
     if sups:
@@ -906,7 +906,7 @@ class QuasiBasis:
         if self._det is None:
             dets = [d if d is not None else tidy(self._structure.block_matrix(rows).det(), self._simplify)
                     for d, rows in zip(self._block_dets, self._structure.blocks)]
-            self._det = tidy(self._structure.sign() * sp.Mul(*dets), self._simplify)
+            self._det = self._structure.sign() * sp.Mul(*dets)  # kept factored: expanding it helps nobody
         return self._det
 
     # ------------------------------------------------------------------ views
@@ -933,7 +933,7 @@ class QuasiBasis:
         """Hamel coefficients, ``gamma[s, p, r]`` = γ^s_{pr} (paper §2.3); sparse for large n."""
         if self.n <= SMALL_BASIS:
             return hamel_coefficients(self.Psi, self.q, Phi=self.Phi, simplify=self._simplify)
-        return sp.ImmutableSparseNDimArray(self.gamma_nonzero, (self.n,) * 3)
+        return sp.ImmutableSparseNDimArray(dict(self.gamma_nonzero), (self.n,) * 3)  # sympy rewrites the dict
 
     @cached_property
     def gamma_nonzero(self) -> dict:

@@ -278,8 +278,16 @@ def planar_arm(k: int, T: float = 1.0) -> Example:
         L = ½ Σ_{j,l} (k + 1 − max(j, l)) cos(φ_j − φ_l) φ̇_j φ̇_l .
 
     Ψ is the identity (m = 0: u = q̇, a = q̈, Q are the joint torques) and the
-    cost is ½ Σ Q_i².  Default problem: from the straight arm at rest, q = 0, to
-    q_i = 0.5 for every joint, at rest, in time T.
+    cost is ½ Σ Q_i².  Default problem: from the bent arm q = (0, 0.3, …, 0.3)
+    at rest to q + 0.05 (every joint turned by 0.05 rad) at rest, in time T.
+
+    Without gravity the problem is scale-free in time (T only rescales the
+    solution), but it is far from convex: turning the base of a long arm is
+    expensive, and the optimal motions whip the outer links.  Measured with
+    LG collocation from 8 random starts (``solve_direct(..., starts=8)``), the
+    default problem has one minimum for k ≤ 3, two for k = 4 and several
+    within 2 % of each other for k = 6; from the straight arm (q = 0) even
+    small motions have several.
     """
     if isinstance(k, bool) or not isinstance(k, int) or k < 1:
         raise ValueError(f"planar_arm needs k ≥ 1 links; got {k!r}")
@@ -294,8 +302,9 @@ def planar_arm(k: int, T: float = 1.0) -> Example:
             c = k - max(j, l)  # the masses beyond both joints: k + 1 − max(j, l) with 1-based j, l
             L += half * c * sp.cos(phi[j] - phi[l]) * phid[j] * phid[l]
     L = sp.expand(L)
-    start = {**{c: 0.0 for c in q}, **{u: 0.0 for u in B.u}}
-    end = {**{c: 0.5 for c in q}, **{u: 0.0 for u in B.u}}
+    bent = [0.0] + [0.3] * (k - 1)
+    start = {**dict(zip(q, bent)), **{u: 0.0 for u in B.u}}
+    end = {**{c: v + 0.05 for c, v in zip(q, bent)}, **{u: 0.0 for u in B.u}}
     return Example(
         name=f"planar {k}-link arm",
         section="issue 12 (not in the paper)",

@@ -330,8 +330,11 @@ def dynamic_optimal_control(basis: QuasiBasis, lagrangian, cost, *, parameters=(
         Constants of L or the cost beyond ``basis.parameters``.
     form : {"auto", "explicit", "mass-matrix"}
         How eq. (13) is solved for the snaps ȷ̇ (see Returns).  ``"auto"``
-        (default) is explicit when H = ∂²C/∂a^A∂a^B is constant in the states
-        (every example of the paper), mass-matrix otherwise.
+        (default) is explicit when H = ∂²C/∂a^A∂a^B is diagonal, constant in the
+        states (every example of the paper) or at most 3×3, mass-matrix
+        otherwise: the symbolic solution of a larger state-dependent H grows
+        about tenfold per control (the 4-, 5- and 6-link arms' snap equations
+        have 1.3·10⁶, 1.5·10⁷, 1.5·10⁸ nodes written out).
 
     Returns
     -------
@@ -392,7 +395,7 @@ def dynamic_optimal_control(basis: QuasiBasis, lagrangian, cost, *, parameters=(
     qdot = basis.kinematics
     P = tuple(basis.Q[m:]) if Qf is not None and g.free_symbols & set(basis.Q[m:]) else ()
     P1 = tuple(sp.Symbol(_dot_name(s)) for s in P)       # Q̇_I
-    P2 = tuple(sp.Symbol(_dot_name(s)) for s in P1)      # Q̈_I
+    P2 = tuple(sp.Symbol(_dot_name(s, "ddot")) for s in P)   # Q̈_I
     rates = dict(zip(basis.q, qdot))
     rates.update(zip(uf + af, af + jf))
     rates.update(zip(P + P1, P1 + P2))
@@ -430,7 +433,7 @@ def dynamic_optimal_control(basis: QuasiBasis, lagrangian, cost, *, parameters=(
     states = tuple(basis.q) + tuple(uf) + tuple(af) + tuple(jf) + tuple(mu)
     kinematic_rows = list(qdot) + list(af) + list(jf)
     mass, algebraic = None, ()
-    if _want_explicit(form, H_states, states, lambda M, x: not (M.free_symbols & set(x))):
+    if _want_explicit(form, H_states, states, explicit_is_cheap):
         D2Q = [D.dt(e) for e in DQ]
         subs2 = Substitution({**subs0, **dict(zip(P1, DQ)), **dict(zip(P2, D2Q))})
         b = [_tidy2(basis, subs2(e)) for e in E]
