@@ -32,6 +32,7 @@ project:
     - file: chapters/03-kinematic-optimal-control.md
     - file: chapters/04-dynamic-optimal-control.md
     - file: chapters/05-minimal-forms.md
+    - file: chapters/06-beyond-the-paper.md
     - file: book/errata.md
     - file: book/api.md
     - file: book/bibliography.md

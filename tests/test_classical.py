@@ -365,10 +365,12 @@ def test_dynamic_problem_in_three_forms(name):
     S = dynamic_optimal_control(B, E.lagrangian, E.cost)
     P = dynamic_pmp(B, E.lagrangian, E.cost)
     D = dynamic_classical(B, E.lagrangian, E.cost)
-    minimal = solve(S, E.T, E.start, E.end)
-    pmp = solve(P, E.T, E.start, E.end)
+    # The chart-literal problem in every form: the three are compared on the same end point.
+    minimal = solve(S, E.T, E.start, E.end, representatives=False)
+    pmp = solve(P, E.T, E.start, E.end, representatives=False)
     guess = euler_poisson_map(S, D).guess(minimal) if B.m else None
-    classical = solve(D, E.T, ordinary_boundary(D, E.start), ordinary_boundary(D, E.end), guess=guess)
+    classical = solve(D, E.T, ordinary_boundary(D, E.start), ordinary_boundary(D, E.end), guess=guess,
+                      representatives=False)
     assert minimal.converged and pmp.converged and classical.converged
     assert abs(pmp.cost - minimal.cost) <= 1e-8 * minimal.cost
     assert abs(classical.cost - minimal.cost) <= 1e-8 * minimal.cost
