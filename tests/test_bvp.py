@@ -155,7 +155,9 @@ def test_vertical_disc_dynamic_by_hand_matches_library():
 def test_rigid_body(inertia):
     ex = E.rigid_body(inertia)
     S = dynamic_optimal_control(ex.basis, ex.lagrangian, ex.cost, parameters=list(ex.values))
-    sol = solve(S, ex.T, ex.start, ex.end, parameters=ex.values)
+    # The sphere by default (its representatives searched); the asymmetric body's default is
+    # chapter 4's, checked there against the direct method on SO(3): here its chart point.
+    sol = solve(S, ex.T, ex.start, ex.end, parameters=ex.values, representatives=inertia is None)
     _assert_good(sol)
     assert set(sol.controls) == {"Q_1", "Q_2", "Q_3"}
 
@@ -396,7 +398,9 @@ def test_dynamic_classical_form_gives_theorem_2s_cost():
         u = sp.Matrix([values.get(s, 0.0) for s in B.u])
         return {**q, **{v: float(e) for v, e in zip(qdot, Phi * u)}}
 
-    classical = solve(D, ex.T, ordinary(ex.start), ordinary(ex.end))
-    minimal = solve(dynamic_optimal_control(B, ex.lagrangian, ex.cost), ex.T, ex.start, ex.end)
+    # Both on the chart-literal end point (the representative search is tested elsewhere).
+    classical = solve(D, ex.T, ordinary(ex.start), ordinary(ex.end), representatives=False)
+    minimal = solve(dynamic_optimal_control(B, ex.lagrangian, ex.cost), ex.T, ex.start, ex.end,
+                    representatives=False)
     assert classical.converged and minimal.converged
     assert abs(classical.cost - minimal.cost) <= 1e-9 * minimal.cost

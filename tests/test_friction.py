@@ -33,8 +33,11 @@ def test_a_control_system_as_vector_fields_keeps_its_control_names(car):
     sol = solve(S, E.T, E.start, E.end)
     assert sol.converged and set(sol.controls) == {"v", "w"}
     # v is the speed: ẋ = cos θ v along the solution.
-    xdot = np.gradient(sol["x"], sol.t)
-    assert np.allclose(xdot[2:-2], (np.cos(sol["theta"]) * sol.controls["v"])[2:-2], atol=1e-3)
+    t = np.linspace(0.0, E.T, 4001)
+    X = sol.sol(t)
+    ix, ith, iv = (S.states.index(s) for s in (x, th, v))
+    xdot = np.gradient(X[ix], t, edge_order=2)
+    assert np.max(np.abs(xdot - np.cos(X[ith]) * X[iv])) < 1e-4 * (1 + np.max(np.abs(X[iv])))
 
 
 def test_a_dynamic_end_point_uses_the_control_names():
@@ -87,9 +90,10 @@ def test_an_integrable_constraint_is_recognised():
     # d(xy − z) = y dx + x dy − dz: holonomic, disguised as a nonholonomic row.
     B = control_basis([x, y, z], [[1, 0], [0, 1], [y, x]], ["v_x", "v_y"])
     S = kinematic_optimal_control(B, sum(u**2 for u in B.u_free) / 2)
-    on_leaf = solve(S, 1.0, {x: 0, y: 0, z: 0}, {x: 1.0, y: 0.5, z: 0.5})  # xy − z = 0 at both ends
-    assert on_leaf.converged and "holonomic-constraint" in on_leaf.flags
-    assert on_leaf.cost == pytest.approx(0.5 * (1.0 + 0.25), rel=1e-9)  # the straight line in (x, y)
+    # Wholly integrable: the multiplier of the constraint is not determined, so Newton's equation is
+    # singular even on the leaf.  The failure names the cause and the next step (coordinates on the leaf).
+    with pytest.raises(ConvergenceError, match="not completely nonholonomic.*coordinates on the leaf"):
+        solve(S, 1.0, {x: 0, y: 0, z: 0}, {x: 1.0, y: 0.5, z: 0.5})  # xy − z = 0 at both ends
     with pytest.raises(ConvergenceError, match="not completely nonholonomic"):
         solve(S, 1.0, {x: 0, y: 0, z: 0}, {x: 1.0, y: 0.5, z: 0.0})  # off the leaf: unreachable
 

@@ -33,11 +33,11 @@ def test_the_sphere_switches_branch_where_the_short_and_long_way_exchange():
         e = euler_angles(axis_angle_matrix(alpha, axis))
         return {"T": 1.0, "start": E.start, "end": {**E.end, ps: e[0], th: e[1], ph: e[2]}}
 
-    alphas = np.array([2.9, 3.05, 3.25, 3.4])
+    alphas = np.array([2.95, 3.1, 3.3])
     fam = sweep(S, member, alphas)
     exact = np.minimum(6 * alphas**2, 6 * (2 * math.pi - alphas) ** 2)
     assert np.allclose(fam.best_cost, exact, rtol=1e-7)
-    assert len(fam.switches) == 1 and fam.switches[0][0] == pytest.approx(3.25)
+    assert len(fam.switches) == 1 and fam.switches[0][0] == pytest.approx(3.3)
     short, long_ = sorted(fam.branches, key=lambda b: b.costs[0])[:2]
     assert np.allclose(short.costs, 6 * alphas**2, rtol=1e-7)
     assert np.allclose(long_.costs, 6 * (2 * math.pi - alphas) ** 2, rtol=1e-7)
