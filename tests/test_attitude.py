@@ -247,3 +247,23 @@ def test_unsettled_grid_raises_with_the_attempt():
 def test_no_converged_start_raises():
     with pytest.raises(ConvergenceError, match="no start"):
         solve_attitude_direct((1, 2, 3), 1.0, np.eye(3), R1, starts=1, max_iter=1)
+
+
+def test_default_solve_searches_the_representatives_and_records_them():
+    """solve() on the declared Euler chart: the short way (6α²), the literal end point's cost (6(2π − α)²),
+    and the images behind θ = ±π/2 (det Ψ = −cos θ changes sign) skipped with that reason."""
+    from bhutils import dynamic_optimal_control, solve
+
+    E = examples.rigid_body(inertia=(1, 1, 1))
+    S = dynamic_optimal_control(E.basis, E.lagrangian, E.cost)
+    sol = solve(S, E.T, E.start, E.end)
+    alpha, _ = axis_angle(R1)
+    rep = sol.representative
+    assert not rep["is_literal"] and abs(sol.cost - 6 * alpha**2) < 1e-8 * sol.cost
+    assert abs(rep["literal_cost"] - 6 * (2 * math.pi - alpha) ** 2) < 1e-8 * rep["literal_cost"]
+    ps, th, ph = E.basis.q
+    assert rep["end"][ps] == pytest.approx(-math.pi) and rep["end"][th] == pytest.approx(-math.pi / 4)
+    behind = [c for c in rep["candidates"] if abs(c["end"]["theta"]) > math.pi / 2]
+    assert behind and all(c["cost"] is None and "chart singularity" in c["note"] for c in behind)
+    literal = solve(S, E.T, E.start, E.end, representatives=False)
+    assert literal.representative is None and abs(literal.cost - rep["literal_cost"]) < 1e-9 * literal.cost

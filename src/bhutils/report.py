@@ -89,6 +89,10 @@ def representatives_verdict(solution, coordinates: Sequence, digits: int = 6) ->
     """One sentence, computed: is the end configuration reached more cheaply through another representative?"""
     rep = solution.representative
     if not rep:
+        basis = getattr(getattr(solution, "system", None), "basis", None)
+        if basis is not None and (getattr(basis, "periodic", None) or getattr(basis, "equivalences", ())):
+            return ("No other representative was tried: every declared angle of the end point lies within a "
+                    "quarter turn of its start value, and its other values are a further full turn away.")
         return "The end point has no other chart representative (no declared angles)."
     solved = [c for c in rep["candidates"] if c["cost"] is not None]
     literal = next((c for c in rep["candidates"] if c["literal"]), None)
@@ -96,8 +100,11 @@ def representatives_verdict(solution, coordinates: Sequence, digits: int = 6) ->
     if rep["is_literal"]:
         bounded = sum(1 for c in rep["candidates"] if c["cost"] is None and
                       str(c.get("note", "")).startswith("not solved: coarse"))
-        failed = n - len(solved) - bounded
+        crossing = sum(1 for c in rep["candidates"] if c["cost"] is None and "chart singularity" in str(c.get("note")))
+        failed = n - len(solved) - bounded - crossing
         parts = [f"{len(solved)} solved in full", f"{bounded} excluded by their coarse collocation cost"]
+        if crossing:
+            parts.append(f"{crossing} behind a singularity of the chart")
         if failed:
             parts.append(f"{failed} not verified")
         return (f"None of the {n} representatives considered is cheaper than the literal end point "

@@ -118,10 +118,29 @@ def _coarse_cost(tp, end, opts):
     return sols[0].attempt_cost if sols and sols[0] is not None else None
 
 
+def _det_sign(tp, point: dict):
+    """The sign of det Ψ at a point (0 when singular or not computable)."""
+    basis = tp.system.basis
+    try:
+        values = {**{k: v for k, v in tp.cp.parameters.items()}, **{c: point.get(c, tp.start.get(c, 0.0))
+                                                                    for c in basis.q}}
+        d = float(sp.sympify(basis.det_Psi).subs(values))
+    except (TypeError, ValueError, AttributeError):
+        return 0
+    return 0 if not math.isfinite(d) or abs(d) < 1e-12 else (1 if d > 0 else -1)
+
+
 def search(tp, ends: list, solve_one, opts):
-    """Solve for every candidate end point worth it; the cheapest verified Solution, with the record."""
+    """Solve for every candidate end point worth it; the cheapest verified Solution, with the record.
+
+    A candidate where det Ψ has the other sign than at the start is not tried: every path
+    to it crosses det Ψ = 0, a singularity of the chart, where the equations do not hold
+    (e.g. the type-I Euler angles' θ = ±π/2 between θ = 0 and θ = −3π/4).
+    """
     t0 = time.perf_counter()
-    coarse = [_coarse_cost(tp, e, opts) for e in ends]
+    s0 = _det_sign(tp, tp.start)
+    crossing = [i != 0 and s0 != 0 and _det_sign(tp, e) == -s0 for i, e in enumerate(ends)]
+    coarse = [None if crossing[i] else _coarse_cost(tp, e, opts) for i, e in enumerate(ends)]
     finite = [c for c in coarse if c is not None]
     bound = min(finite) * (1 + COARSE_MARGIN) + 1e-9 if finite else math.inf
     order = sorted(range(len(ends)), key=lambda i: (coarse[i] is None, coarse[i] if coarse[i] is not None else 0))
@@ -129,6 +148,10 @@ def search(tp, ends: list, solve_one, opts):
     for i in order:
         entry = {"end": {str(k): v for k, v in ends[i].items()}, "coarse_cost": coarse[i], "literal": i == 0}
         record.append(entry)
+        if crossing[i]:
+            entry.update(cost=None, converged=False,
+                         note="not solved: det Ψ changes sign on the way, every path crosses a chart singularity")
+            continue
         if coarse[i] is not None and coarse[i] > bound and i != 0:
             entry.update(cost=None, converged=False, note=f"not solved: coarse cost above the bound {bound:.6g}")
             continue
