@@ -19,11 +19,11 @@ Direct solve (:func:`solve_attitude_direct`)
     States: the unit quaternion q of the body-to-space rotation and the body
     angular velocity ω; controls: the body torques M.  Dynamics
     q̇ = ½ q ⊗ (0, ω) and Euler's equations M = I ω̇ + ω × I ω (the paper's eq. 17);
-    cost ½∫|M|² dt.  Legendre–Gauss collocation of degree 3 on N uniform
+    cost ½∫‖M‖² dt.  Legendre–Gauss collocation of degree 3 on N uniform
     intervals (the Gauss–Legendre Runge–Kutta method: it conserves the quadratic
-    invariant |q|² exactly at the interval ends, so no norm constraint is needed
+    invariant ‖q‖² exactly at the interval ends, so no norm constraint is needed
     and the norm is *checked* instead).  The end condition is on the rotation
-    only: the vector part of conj(q₁) ⊗ q(T) vanishes, which with |q(T)| = 1
+    only: the vector part of conj(q₁) ⊗ q(T) vanishes, which with ‖q(T)‖ = 1
     means q(T) = ±q₁, so both covers of R₁ are admissible and the solver can
     turn either way round.  A multistart over eigen-axis rotations the short and
     the long way round, and over such rotations perturbed about random axes,
@@ -152,12 +152,12 @@ def check_rotation(R, name: str = "R", tol: float = 1e-9) -> np.ndarray:
 
 
 def axis_angle(R) -> tuple[float, np.ndarray]:
-    """(α, n): R = exp(α n^) with α ∈ [0, π] and |n| = 1 (n = e_x for the identity).
+    """(α, n): R = exp(α n^) with α ∈ [0, π] and ‖n‖ = 1 (n = e_x for the identity).
 
     Near α = π the axis is not read from the skew part R − Rᵀ (which vanishes
     there) but from the symmetric part: R + I = 2 n nᵀ (1 − cos α) + … has n as
     its dominant column; the sign is fixed by the skew part where it is
-    informative.  The angle comes from atan2(|skew|, trace part), accurate at
+    informative.  The angle comes from atan2(‖skew‖, trace part), accurate at
     both ends of [0, π].
 
     >>> a, n = axis_angle(axis_angle_matrix(np.pi - 1e-9, [0, 0.6, 0.8]))
@@ -470,7 +470,7 @@ def solve_attitude_direct(inertia, T, R0, R1, omega0=(0.0, 0.0, 0.0), omega1=(0.
                           intervals: int = 8, max_intervals: int = 256, starts: int = 6, seed: int = 0,
                           tol: float = 1e-10, rel_tol: float = 1e-8, residual_tol: float = 1e-8,
                           max_iter: int = 1000, degree: int = 3) -> Solution:
-    """Minimise ½∫₀ᵀ|M|² dt for a free rigid body from (R₀, ω₀) to (R₁, ω₁), on SO(3) (paper §5.3, eq. 17).
+    """Minimise ½∫₀ᵀ‖M‖² dt for a free rigid body from (R₀, ω₀) to (R₁, ω₁), on SO(3) (paper §5.3, eq. 17).
 
     Parameters
     ----------
@@ -498,8 +498,8 @@ def solve_attitude_direct(inertia, T, R0, R1, omega0=(0.0, 0.0, 0.0), omega1=(0.
     rel_tol : float
         The grid is doubled until two successive costs agree to this relative tolerance.
     residual_tol : float
-        Largest accepted end-rotation residual |vec(conj q₁ ⊗ q(T))| and
-        quaternion-norm residual max_k ||q(t_k)| − 1| at the interval ends.
+        Largest accepted end-rotation residual ‖vec(conj q₁ ⊗ q(T))‖ and
+        quaternion-norm residual max_k ‖ ‖q(t_k)‖ − 1 ‖ at the interval ends.
 
     Returns
     -------

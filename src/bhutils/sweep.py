@@ -13,15 +13,16 @@ Along the way it reports
 * **folds**: a branch that cannot be continued even with the step halved
   ``max_halvings`` times ends there (a fold of the family, or a singularity of
   the chart);
-Every representative of the first member whose coarse cost is within
-``branch_margin`` of the cheapest starts a branch, and so does every extremal
-found by a refresh.
 
 * **branch switches**: values where the cheapest branch changes — for the
   sphere's reorientation by an angle α about a fixed axis, at α = π the short
   and the long way round exchange roles;
 * **new branches**: every ``refresh`` members a fresh default solve is made; an
   extremal cheaper than every tracked branch starts a new branch.
+
+Every representative of the first member whose coarse cost is within
+``branch_margin`` of the cheapest starts a branch, and so does every extremal
+found by a refresh.
 
 The result is a :class:`Family`: per branch the parameter values, costs and
 (optionally) Solutions, the cheapest cost along the family and the events.
