@@ -76,6 +76,18 @@ def solve(problem, T, start, end, guess=None, *, method: str = "indirect", start
     >>> sol.converged, round(sol.cost, 9)   # π|a|/T
     (True, 3.141592654)
     """
+    try:
+        return _solve(problem, T, start, end, guess, options, method, starts, parameters, kwargs)
+    except SystemError as exc:
+        # Ctrl-C that lands inside a C extension (CasADi's DM.__array__) surfaces as
+        # "returned a result with an exception set", caused by the KeyboardInterrupt.
+        if isinstance(exc.__cause__, KeyboardInterrupt) or isinstance(exc.__context__, KeyboardInterrupt):
+            raise KeyboardInterrupt from None
+        raise
+
+
+def _solve(problem, T, start, end, guess, options, method, starts, parameters, kwargs):
+    """The body of :func:`solve`."""
     t_begin = time.perf_counter()
     opts = SolveOptions.from_call(options, method=method, starts=starts, **kwargs)
     cp = compile(problem, parameters)
