@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
-__all__ = ["plot_solution"]
+__all__ = ["plot_solution", "animation_html"]
 
 
 def _label(sym) -> str:
@@ -104,3 +104,33 @@ def plot_solution(solution, ax=None, *, states=None, controls=True, path=True, d
     if head:
         fig.suptitle(f"{head}  (cost {solution.cost:.6g})", fontsize="medium")
     return fig
+
+
+#: Text glyphs for the player's Font Awesome icons, which matplotlib loads from a CDN.
+_PLAYER_GLYPHS = {
+    "fa-fast-backward": "⏮", "fa-fast-forward": "⏭", "fa-minus": "−", "fa-plus": "+", "fa-pause": "⏸",
+    "fa-play fa-flip-horizontal": "◀", "fa-play": "▶", "fa-step-backward": "⏴", "fa-step-forward": "⏵",
+}
+
+
+def animation_html(animation, **kwargs):
+    """An animation as self-contained HTML: ``to_jshtml`` without its one download.
+
+    matplotlib's player links Font Awesome from a CDN for its button icons; the book
+    must render offline, so the link is dropped and each icon becomes a text glyph.
+    The frames are embedded as before.  ``kwargs`` go to
+    :meth:`matplotlib.animation.Animation.to_jshtml` (``fps``, ``default_mode``, ...).
+
+    Returns an :class:`IPython.display.HTML` object.
+    """
+    import re
+
+    from IPython.display import HTML
+
+    html = animation.to_jshtml(**kwargs)
+    html = re.sub(r'<link rel="stylesheet"\s+href="https?://[^"]*font-awesome[^"]*">', "", html)
+    for cls, glyph in _PLAYER_GLYPHS.items():
+        html = html.replace(f'<i class="fa {cls}"></i>', glyph)
+    if re.search(r'(src|href)="https?://', html):
+        raise RuntimeError("the animation's HTML still references a remote resource")
+    return HTML(html)
