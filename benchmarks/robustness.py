@@ -5,7 +5,10 @@ ranges in :data:`SYSTEMS`).  For each, the default ``bhutils.solve(S, T,
 start, end)`` is compared with the best of a 12-start direct multistart
 (LG3 collocation, ``bhutils.direct.solve_direct`` with ``starts=12``), whose
 best start is then refined by doubling the grid until its cost settles to
-1e-10 (``direct_converged_cost``).  A draw is a *hit* when the default cost
+1e-10 (``direct_converged_cost``).  For a system that declares its angles the
+default solves the configuration (it searches the end point's representatives);
+the reference is then the better of the direct multistarts to the literal end
+point and to the representative the default returned.  A draw is a *hit* when the default cost
 equals that reference to 1e-6 (relative), a *miss* when it is higher (the
 Solution must then carry a flag, which is reported), *better* when it is
 lower (the direct multistart missed the minimum), and a *failure* when the
@@ -104,8 +107,16 @@ def run(names, draws: int, seed: int = 2026):
             except Exception as exc:  # noqa: BLE001 - a benchmark records every failure
                 sol, err = None, f"{type(exc).__name__}: {exc}"
             times.append(time.perf_counter() - t0)
-            ref = reference(S, E, end)
-            rec = {"system": name, "draw": d, "end": {str(k): v for k, v in end.items()}, "reference": ref}
+            # For a declared chart the problem is the configuration: the reference is the best direct
+            # multistart over the literal end point and the representative the default returned.
+            ends = [end]
+            rep = getattr(sol, "representative", None) if sol is not None else None
+            if rep and not rep["is_literal"]:
+                ends.append({**end, **rep["end"]})
+            refs = [r for r in (reference(S, E, e) for e in ends) if r is not None]
+            ref = min(refs) if refs else None
+            rec = {"system": name, "draw": d, "end": {str(k): v for k, v in end.items()}, "reference": ref,
+                   "representatives_checked": len(ends)}
             if sol is None or not sol.converged:
                 verdict = "failure"
                 rec["reason"] = err if sol is None else sol.reason
