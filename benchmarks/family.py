@@ -71,7 +71,7 @@ def main(argv=None):
     rows = []
     for a, ex, best, (cost, _, ok) in zip(alphas, exact, fam.best_cost, results):
         rows.append((a, ex, best, abs(best - ex) / ex, cost if ok else float("nan"), cost / ex if ok else float("nan")))
-    lines = [f"Machine: {machine()}", "",
+    lines = [machine(), "",
              f"Sphere family, {len(alphas)} members α ∈ [{alphas[0]:.2f}, {alphas[-1]:.2f}]: "
              f"bhutils.sweep {t_sweep:.3f} s CPU ({fam.solves} solves), CasADi from scratch {t_casadi:.3f} s CPU; "
              f"ratio {t_sweep / t_casadi:.2f}. Branch switches at α = "

@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     ap.add_argument("--starts", type=int, default=20, help="random starts per kinematic example (default 20)")
     ap.add_argument("--markdown", metavar="FILE", help="also write the tables to FILE")
     ap.add_argument("--no-rigid-classical", action="store_true",
-                    help="skip building the rigid body's Euler–Poisson form (slow: tens of seconds)")
+                    help="skip building the rigid body's Euler–Poisson form (its derivation takes a few seconds)")
     args = ap.parse_args(argv)
 
     kinematic = {"Heisenberg": examples.heisenberg(), "vertical disc": examples.vertical_disc(),
