@@ -404,3 +404,41 @@ def test_dynamic_classical_form_gives_theorem_2s_cost():
                     representatives=False)
     assert classical.converged and minimal.converged
     assert abs(classical.cost - minimal.cost) <= 1e-9 * minimal.cost
+
+
+def _heisenberg_loops(x, y, z, loops: int, k: int = 257):
+    """Coordinates of a path tracing `loops` equal circles through the origin, enclosing z = 1 in all."""
+    t = np.linspace(0.0, 1.0, k)
+    r = 1.0 / math.sqrt(2 * math.pi * loops)  # z = ∫(y ẋ − x ẏ) dt = 2 · (area) for these clockwise loops
+    th = 2 * math.pi * loops * t
+    X, Y = r * (1 - np.cos(th)), r * np.sin(th)
+    Z = np.concatenate([[0.0], np.cumsum(0.5 * (Y[1:] + Y[:-1]) * np.diff(X) - 0.5 * (X[1:] + X[:-1]) * np.diff(Y))])
+    return {x: X, y: Y, z: Z * (1.0 / Z[-1])}
+
+
+def test_the_cheapest_extremal_is_returned_not_the_first(heis):
+    """Two guesses that reach extremals of clearly different cost (one loop π|a|/T, two loops 2π|a|/T):
+    whichever comes first, the indirect solver returns the cheaper one and lists both.  The direct
+    solver reaches π from either guess (the double loop is an extremal, not a local minimum of the
+    discretised problem), in either order."""
+    from bhutils.direct import solve_direct
+
+    ex, cp = heis
+    x, y, z = ex.basis.q
+    one, two = (_heisenberg_loops(x, y, z, n) for n in (1, 2))
+    start, end = {x: 0, y: 0, z: 0}, {x: 0, y: 0, z: 1}
+    for guesses in ([two, one], [one, two]):
+        sol = solve(cp, 1.0, start, end, guess=guesses)
+        _assert_good(sol)
+        assert abs(sol.cost - math.pi) <= 1e-9 * math.pi
+        costs = sorted(e["cost"] for e in sol.extremals)
+        assert costs[0] == pytest.approx(math.pi, rel=1e-9)
+        assert any(c == pytest.approx(2 * math.pi, rel=1e-7) for c in costs)   # the double loop was found too
+    tg = np.linspace(0.0, 1.0, 257)
+
+    def path(g):  # the direct solver takes a guess of its states (x, y, z) as a function of t
+        return lambda t: np.vstack([np.interp(np.atleast_1d(t), tg, g[c]) for c in (x, y, z)])
+
+    for guesses in ([two, one], [one, two]):
+        d = solve_direct(ex, 1.0, start, end, intervals=24, guess=[path(g) for g in guesses])
+        assert d.converged and d.cost == pytest.approx(math.pi, rel=1e-4)
