@@ -14,7 +14,7 @@ Solution must then carry a flag, which is reported), *better* when it is
 lower (the direct multistart missed the minimum), and a *failure* when the
 default raised or returned an unverified result.
 
-Usage: python benchmarks/robustness.py [--draws 20] [--systems a,b] [--markdown FILE] [--json FILE]
+Usage: python benchmarks/robustness.py [--draws 20] [--systems "a; b"] [--markdown FILE] [--json FILE]
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 
 import numpy as np
@@ -132,6 +133,7 @@ def run(names, draws: int, seed: int = 2026):
                 rec.update(cost=sol.cost if sol.converged else None, flags=list(sol.flags))
             rec["verdict"] = verdict
             counts[verdict] += 1
+            print(f"{name} draw {d}: {verdict} (cost {rec.get('cost')}, reference {ref})", file=sys.stderr, flush=True)
             records.append(rec)
         ok = counts["hit"] + counts["better"]
         rows.append((name, draws, counts, flagged_misses, ok / draws, float(np.median(times))))
@@ -160,11 +162,14 @@ def markdown(rows) -> str:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--draws", type=int, default=20)
-    ap.add_argument("--systems", default=",".join(SYSTEMS))
+    ap.add_argument("--systems", default=None, help="names separated by ';' (default: all)")
     ap.add_argument("--markdown", metavar="FILE")
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args(argv)
-    names = [n for n in args.systems.split(",") if n]
+    names = list(SYSTEMS) if args.systems is None else [n.strip() for n in args.systems.split(";") if n.strip()]
+    unknown = [n for n in names if n not in SYSTEMS]
+    if unknown:
+        ap.error(f"unknown systems {unknown}; known: {'; '.join(SYSTEMS)}")
     rows, records = run(names, args.draws)
     text = markdown(rows)
     print(text)

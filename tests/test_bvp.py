@@ -442,3 +442,21 @@ def test_the_cheapest_extremal_is_returned_not_the_first(heis):
     for guesses in ([two, one], [one, two]):
         d = solve_direct(ex, 1.0, start, end, intervals=24, guess=[path(g) for g in guesses])
         assert d.converged and d.cost == pytest.approx(math.pi, rel=1e-4)
+
+
+def test_an_extremal_that_no_second_seed_confirms_widens_the_default_search():
+    """The dynamic vertical disc to a random end point (from benchmarks/robustness.py): the three default
+    seeds give one extremal at 139.09 that no other seed confirms; the default then asks six seeds, the
+    first three being the same, and returns the minimum 109.5498 (the 12-start direct reference)."""
+    ex = E.vertical_disc(dynamic=True)
+    S = dynamic_optimal_control(ex.basis, ex.lagrangian, ex.cost)
+    x, y, th, ph = ex.basis.q
+    end = {**ex.end, x: 0.7313616234063982, y: -0.8348692274916687, th: 1.0087697069254973,
+           ph: -0.25790330816772}
+    three = solve(S, ex.T, ex.start, end, starts=3)
+    assert three.converged and "not-confirmed-minimum" in three.flags and three.cost > 139.0
+    sol = solve(S, ex.T, ex.start, end)
+    _assert_good(sol)
+    assert sol.info["widened"]["starts"] == 6 and sol.info["widened"]["cost_before"] == pytest.approx(three.cost)
+    assert sol.cost == pytest.approx(109.54980670598951, rel=1e-9)
+    assert solve(S, ex.T, ex.start, end, starts=6).cost == pytest.approx(sol.cost, rel=1e-12)

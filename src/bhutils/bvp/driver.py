@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import time
 import warnings
+from dataclasses import replace
 
 from ..errors import BHError, ConvergenceError
 from ..solution import FLAGS, Solution
 from . import representatives
 from .diagnosis import explain, nonholonomic_rank, precheck
 from .model import TwoPoint, compile
-from .options import SolveOptions
+from .options import DEFAULT_STARTS, SolveOptions
 from .scipy_path import solve_scipy
 from .search import Search, plan
 
@@ -92,11 +93,17 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
     opts = SolveOptions.from_call(options, method=method, starts=starts, **kwargs)
     cp = compile(problem, parameters)
     tp = TwoPoint.build(cp, T, start, end)
-    ends = representatives.candidates(tp, opts)
-    if len(ends) == 1:
-        sol = _solve_point(tp, guess, opts)
-    else:
-        sol = representatives.search(tp, ends, lambda tp_: _solve_point(tp_, guess, opts), opts)
+    sol = _solve_configuration(tp, guess, opts)
+    if _should_widen(sol, guess, opts):
+        # Only one seed reached the extremal: before returning it, ask twice as many seeds (the first
+        # ones are the same seeds, so the result cannot get costlier).  This catches most misses.
+        wider = replace(opts, starts=2 * DEFAULT_STARTS)
+        second = _solve_configuration(tp, guess, wider)
+        record = {"starts": wider.starts, "cost_before": sol.cost, "cost_after": second.cost,
+                  "converged": second.converged}
+        if second.converged and second.cost <= sol.cost * (1 + 1e-9) + 1e-12:
+            sol = second
+        sol.info["widened"] = record
     sol.info["time"] = time.perf_counter() - t_begin
     sol.info["options"] = opts.given()
     if not sol.converged and opts.raise_on_failure:
@@ -105,6 +112,20 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
     if sol.converged and serious:
         warnings.warn("; ".join(f"{f}: {FLAGS[f]}" for f in serious), SolutionWarning, stacklevel=2)
     return sol
+
+
+def _solve_configuration(tp, guess, opts) -> Solution:
+    """The literal end point, or every chart representative of it that can matter."""
+    ends = representatives.candidates(tp, opts)
+    if len(ends) == 1:
+        return _solve_point(tp, guess, opts)
+    return representatives.search(tp, ends, lambda tp_: _solve_point(tp_, guess, opts), opts)
+
+
+def _should_widen(sol, guess, opts) -> bool:
+    """The default search (no guess, ``starts`` not given) found an extremal no second seed confirms."""
+    return (sol.converged and guess is None and opts.starts is None and opts.method == "indirect"
+            and "not-confirmed-minimum" in sol.flags)
 
 
 def _solve_point(tp, guess, opts) -> Solution:
