@@ -7,6 +7,9 @@ library from the Lie bracket of the quasi-basis vector fields X_p = Φ^i_p ∂/�
 
 from __future__ import annotations
 
+import random
+
+import numpy as np
 import sympy as sp
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
@@ -532,3 +535,210 @@ def test_bad_labels():
         QuasiBasis([x_, y_], sp.eye(2), 0, labels=(1, 1))
     with pytest.raises(ShapeError, match="labels"):
         QuasiBasis([x_, y_], sp.eye(2), 0, labels=(1, 2, 3))
+
+
+# ------------------------------------------------- large bases (issue 12): sparse structure
+from sympy.combinatorics import Permutation  # noqa: E402
+
+from bhutils.basis import (  # noqa: E402
+    SMALL_BASIS,
+    Derivatives,
+    Substitution,
+    identically_singular,
+    node_count,
+    simplify_expr,
+    tidy,
+)
+
+QN = sp.symbols("x0:10", real=True)
+
+
+def _block_psi():
+    """A 9×9 Ψ with two 2×2 diagonal blocks, off-diagonal coupling and trigonometric entries."""
+    x = QN[:9]
+    Psi = sp.eye(9)
+    Psi[0, 1], Psi[1, 0], Psi[1, 1] = sin(x[2]), x[3], 2 + cos(x[4])
+    Psi[3, 5], Psi[6, 7], Psi[7, 6], Psi[7, 7] = x[0] * x[1], sp.exp(x[8]), 1, x[5]
+    Psi[8, 0], Psi[2, 8] = cos(x[6]), x[7] ** 2
+    return x, Psi
+
+
+def _dense_gamma_at(B, point):
+    """γ^s_{pr} = Σ_ij (∂_jΨ^s_i − ∂_iΨ^s_j) Φ^i_p Φ^j_r at a point, in floating point (the defining formula)."""
+    n = B.n
+    Phi = np.array(B.Psi.subs(point).evalf(), dtype=float)
+    Phi = np.linalg.inv(Phi)
+    G = np.zeros((n, n, n))
+    for s in range(n):
+        J = np.array(B.Psi[s, :].jacobian(B.q).subs(point).evalf(), dtype=float)
+        G[s] = Phi.T @ (J - J.T) @ Phi
+    return G
+
+
+@pytest.mark.parametrize("build", [
+    lambda: examples.generalised_heisenberg(4).basis,
+    lambda: examples.chained_form(10).basis,
+    lambda: QuasiBasis(*_block_psi()[:2], 3),
+], ids=["heisenberg-9", "chained-10", "blocks-9"])
+def test_large_basis_phi_det_gamma(build):
+    """n > SMALL_BASIS: Φ by block back substitution and sparse γ agree with the dense definitions."""
+    B = build()
+    assert B.n > SMALL_BASIS and B._structure is not None
+    assert is_zero(B.Phi * B.Psi - sp.eye(B.n))
+    assert is_zero(B.det_Psi - B.Psi.det())
+    rng = random.Random(3)
+    point = {c: rng.uniform(-0.9, 0.9) for c in B.q}
+    G = _dense_gamma_at(B, point)
+    got = np.zeros_like(G)
+    for (s, p, r), v in B.gamma_nonzero.items():
+        got[s, p, r] = float(v.subs(point))
+    assert np.abs(G - got).max() < 1e-10 * (1 + np.abs(G).max())
+    # the sparse array reads the same coefficients, zeros included
+    assert isinstance(B.gamma, sp.ImmutableSparseNDimArray) and B.gamma.shape == (B.n,) * 3
+    s, p, r = next(iter(B.gamma_nonzero))
+    assert B.gamma[s, p, r] == B.gamma_nonzero[(s, p, r)] and B.gamma[s, p, p] == 0
+    assert len(B._structure.blocks) >= 2
+
+
+def test_generalised_heisenberg_gamma_by_hand():
+    """ż = Σ(y_i ẋ_i − x_i ẏ_i): γ¹_{x_i y_i} = 2 = −γ¹_{y_i x_i}, nothing else (cf. §4.2, k = 1)."""
+    k = 6
+    B = examples.generalised_heisenberg(k).basis
+    want = {}
+    for i in range(k):
+        want[(0, 1 + i, 1 + k + i)] = 2
+        want[(0, 1 + k + i, 1 + i)] = -2
+    assert B.gamma_nonzero == want
+    assert hamel_coefficients(B.Psi, B.q) == B.gamma
+
+
+def test_large_basis_determinant_sign_of_permutation():
+    """det Ψ of a row-permuted diagonal matrix carries the permutation's sign."""
+    x = QN[:9]
+    for perm in ([8, 7, 6, 5, 4, 3, 2, 1, 0], [1, 0, 2, 3, 4, 5, 6, 7, 8], [1, 2, 0, 4, 3, 5, 6, 8, 7]):
+        Psi = sp.zeros(9, 9)
+        for i, j in enumerate(perm):
+            Psi[i, j] = 1 + x[j] ** 2
+        B = QuasiBasis(x, Psi, 0)
+        sign = Permutation(perm).signature()
+        assert sp.expand(B.det_Psi - sign * sp.Mul(*[1 + c**2 for c in x])) == 0
+        assert (B.Phi * Psi).applyfunc(sp.cancel) == sp.eye(9)
+
+
+def test_large_basis_singular():
+    x = QN[:9]
+    Psi = sp.eye(9)
+    Psi[4, 4] = 0
+    Psi[3, 4] = 0  # column 4 now empty: no perfect matching
+    with pytest.raises(SingularError, match="perfect matching"):
+        QuasiBasis(x, Psi, 0)
+    Psi = sp.eye(9)
+    Psi[2, 2] = sin(x[0]) ** 2 + cos(x[0]) ** 2 - 1  # a 1×1 block that simplifies to 0
+    Psi[2, 3] = 1
+    with pytest.raises(SingularError, match="simplifies to 0"):
+        QuasiBasis(x, Psi, 0)
+    Psi = sp.eye(9)
+    Psi[5, 5], Psi[5, 6], Psi[6, 5], Psi[6, 6] = x[0], x[1], x[0] * x[2], x[1] * x[2]  # rank-1 2×2 block
+    with pytest.raises(SingularError, match="vanishes identically"):
+        QuasiBasis(x, Psi, 0)
+
+
+def test_large_basis_singular_at_point():
+    x, Psi = _block_psi()
+    B = QuasiBasis(x, Psi, 0)
+    B.check_invertible_at({c: 0.3 for c in x})
+    bad = {c: 0.3 for c in x}
+    bad[x[5]] = 0  # the block [[e^{x8}, ...]] on rows 6, 7: det = x5 e^{x8} − 1·... vanishes?
+    blocks = {tuple(b): B._structure.block_matrix(b) for b in B._structure.blocks}
+    B67 = blocks[(6, 7)]
+    root = sp.solve(B67.det().subs(x[8], 0), x[5])[0]
+    point = {**{c: 0.3 for c in x}, x[8]: 0, x[5]: root}
+    with pytest.raises(SingularError, match="singular at the point"):
+        B.check_invertible_at(point)
+    with pytest.raises(SingularError, match="singular at the point"):
+        QuasiBasis(x, Psi, 0, point=point)
+
+
+def test_large_theta_derivatives_and_kinematics():
+    B = examples.chained_form(10).basis
+    f = B.q[0] * B.q[4] + sp.sin(B.q[9])
+    dense = (sp.Matrix([[sp.diff(f, c) for c in B.q]]) * B.Phi).T
+    assert is_zero(B.d_dtheta(f) - dense)
+    assert is_zero(B.kinematics - B.Phi[:, B.m:] * sp.Matrix(B.u_free))
+    assert is_zero(B.to_ordinary(B.to_quasi(B.qdot[5])) - B.qdot[5])
+
+
+# --------------------------------------------------------------- derivatives, tidy
+def _random_expression(rng, syms, depth):
+    if depth == 0:
+        return rng.choice(list(syms) + [sp.Integer(rng.randint(1, 3))])
+    a, b = _random_expression(rng, syms, depth - 1), _random_expression(rng, syms, depth - 1)
+    op = rng.randrange(6)
+    return [a + b, a * b, sp.sin(a) * b, sp.cos(a + b), a**2 - b, sp.exp(a / 3) + b**3][op]
+
+
+def test_derivatives_match_sympy_on_random_expressions():
+    q, u, a = sp.symbols("q0:3"), sp.symbols("u0:3"), sp.symbols("a0:3")
+    rates = {**dict(zip(q, u)), **dict(zip(u, a))}
+    rng = random.Random(5)
+    for _ in range(8):
+        e = _random_expression(rng, q + u, 4)
+        D = Derivatives(rates)
+        by_sympy = sum(sp.diff(e, x) * r for x, r in rates.items())
+        assert sp.expand(D.dt(e) - by_sympy) == 0
+        for x in q + u:
+            assert sp.expand(D.partial(e, x) - sp.diff(e, x)) == 0
+
+
+def test_derivatives_keep_shared_subexpressions_shared():
+    """d/dt of a deeply shared expression graph costs one step per distinct node."""
+    q = sp.symbols("q0:4")
+    u = sp.symbols("u0:4")
+    e = q[0]
+    for k in range(40):  # a graph whose tree has about 2^40 nodes
+        e = sp.sin(e) * (e + q[k % 4])
+    D = Derivatives(dict(zip(q, u)))
+    d = D.dt(e)
+    assert len(D._dt) < 500
+    point = {**{c: 0.1 * (i + 1) for i, c in enumerate(q)}, **{c: 0.2 for c in u}}
+    # compare with a finite difference along q(t) = q + t·u
+    f = lambda t: float(Substitution({c: point[c] + t * point[v] for c, v in zip(q, u)})(e))  # noqa: E731
+    h = 1e-6
+    assert abs(float(Substitution(point)(d)) - (f(h) - f(-h)) / (2 * h)) < 1e-6
+    assert node_count(d, 10**4) > 10**4  # the tree is huge; only its distinct nodes were built
+
+
+def test_tidy_by_size_and_kind():
+    x, y = sp.symbols("x y")
+    small = sin(x) ** 2 * y + cos(x) ** 2 * y
+    assert tidy(small) == y
+    big = sum(sin(x + k) ** 2 * y**k for k in range(200))
+    assert tidy(big) is big  # larger than the limit: left as derived
+    assert tidy((x + 1) ** 2, canonical=True) == x**2 + 2 * x + 1
+    poly = sum((k + 1) * x**k * y for k in range(40))  # a large polynomial: expanded, not factored
+    assert tidy(poly) == sp.expand(poly)
+
+
+def test_simplify_expr_sums_of_angles():
+    q1, q2, q3, u = sp.symbols("q1 q2 q3 u")
+    e = u**2 * (sin(q1) * sin(q1 + q2) + cos(q1) * cos(q1 + q2)) + u * (sin(q1 + q2 + q3) ** 2 + cos(q1 + q2 + q3) ** 2)
+    assert simplify_expr(e) == u**2 * cos(q2) + u
+
+
+def test_substitution_matches_xreplace():
+    x, y, z = sp.symbols("x y z")
+    e = sp.sin(x * y) + (x + y) ** 2 / (1 + z)
+    m = {x: y + 1, y: z**2, z: x}
+    assert Substitution(m)(e) == e.xreplace(m)
+
+
+def test_identically_singular_large_matrices():
+    x = sp.symbols("x0:10")
+    M = sp.Matrix(10, 10, lambda i, j: sin(x[i]) ** (j % 3) + (1 if i == j else 0) * x[j])
+    assert not identically_singular(M)
+    R = M.copy()
+    R[9, :] = M[0, :] + x[3] * M[1, :]
+    assert identically_singular(R)
+    T = sp.Matrix(10, 10, lambda i, j: x[i] * x[j] if j > i else (0 if i == j == 4 else (1 if i == j else 0)))
+    assert identically_singular(T)
+    assert not identically_singular(sp.eye(12))

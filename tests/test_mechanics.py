@@ -401,3 +401,64 @@ def test_falling_disc_numeric_rhs(falling_bh):
     pt.update({k: v for k, v in E.values.items()})
     want = np.array([float(e.subs(pt)) for e in S.rhs])
     assert np.allclose(N.f(0.0, x), want, rtol=1e-12, atol=1e-12)
+
+
+# ------------------------------------------------- large systems and forms (issue 12)
+def _euler_lagrange(E):
+    """M(q) and h(q, u) of the k-link arm from L(q, q̇) directly (Ψ = 1), without bhutils."""
+    B = E.basis
+    L = E.lagrangian.xreplace(dict(zip(B.qdot, B.u)))
+    M = sp.hessian(L, B.u)
+    h = [sum(sp.diff(L, ui, c) * v for c, v in zip(B.q, B.u)) - sp.diff(L, c_) for ui, c_ in zip(B.u, B.q)]
+    return M, sp.Matrix(h)
+
+
+def _at(expr, point):
+    return np.array(sp.sympify(expr).xreplace(point).evalf(), dtype=float)
+
+
+def test_arm_mechanics_mass_matrix_form():
+    """k = 4: M is 4×4 and state-dependent, so eqs. (5)-(6) stay in mass-matrix form."""
+    E = examples.planar_arm(4)
+    B = E.basis
+    S = boltzmann_hamel(B, E.lagrangian)
+    assert S.mass is not None and S.mass[4:, 4:] == boltzmann_hamel_terms(B, E.lagrangian).M
+    M, h = _euler_lagrange(E)
+    rng = random.Random(2)
+    for _ in range(2):
+        point = {s: rng.uniform(-1, 1) for s in S.states}
+        T = boltzmann_hamel_terms(B, E.lagrangian)
+        assert np.allclose(_at(T.M, point), _at(M, point)) and np.allclose(_at(T.h, point), _at(h, point))
+        rates = np.linalg.solve(_at(S.mass, point), _at(S.rhs, point)).ravel()
+        assert np.allclose(rates[4:], np.linalg.solve(_at(M, point), -_at(h, point)).ravel())
+
+
+@pytest.mark.parametrize("form", ["explicit", "mass-matrix"])
+def test_mechanics_forms_agree(form):
+    E = examples.planar_arm(2)
+    S = boltzmann_hamel(E.basis, E.lagrangian, form=form)
+    ref = boltzmann_hamel(E.basis, E.lagrangian, form="explicit")
+    assert (S.mass is None) == (form == "explicit")
+    point = {s: 0.1 * (i + 1) for i, s in enumerate(S.states)}
+    rates = _at(S.rhs, point).ravel() if S.mass is None else np.linalg.solve(_at(S.mass, point), _at(S.rhs, point)).ravel()
+    assert np.allclose(rates, _at(ref.rhs, point).ravel())
+    with pytest.raises(ValueError, match="form must be one of"):
+        boltzmann_hamel(E.basis, E.lagrangian, form="implicit")
+
+
+def test_large_lagrangian_is_kept_unexpanded():
+    """½Σ|v_i|² of a 6-link chain expands into thousands of terms: quasi_lagrangian keeps it as given."""
+    k = 6
+    B = examples.planar_arm(k).basis
+    q, qd = B.q, B.qdot
+    phi = [sum(q[: i + 1]) for i in range(k)]
+    phid = [sum(qd[: i + 1]) for i in range(k)]
+    vx = [sum(-sin(phi[i]) * phid[i] for i in range(l + 1)) for l in range(k)]
+    vy = [sum(cos(phi[i]) * phid[i] for i in range(l + 1)) for l in range(k)]
+    L = half * sum(vx[l] ** 2 + vy[l] ** 2 for l in range(k))
+    Lq = quasi_lagrangian(B, L)
+    assert Lq == L.xreplace(dict(zip(qd, B.u)))
+    # ... and gives the same dynamics as the example's expanded form of the same energy
+    T1, T2 = boltzmann_hamel_terms(B, L), boltzmann_hamel_terms(B, examples.planar_arm(k).lagrangian)
+    point = {**{c: 0.2 * i for i, c in enumerate(q)}, **{u: 0.3 - 0.1 * i for i, u in enumerate(B.u)}}
+    assert np.allclose(_at(T1.M, point), _at(T2.M, point)) and np.allclose(_at(T1.h, point), _at(T2.h, point))

@@ -310,3 +310,229 @@ def test_dynamic_bad_costs(vdisc_dynamic):
         dynamic_optimal_control(B, L_bad, Q3**2 + Q4**2)
     # Non-convex with invertible Hessian (C = Q₃Q₄ = 3/8 a₃a₄): accepted.
     assert dynamic_optimal_control(B, L, Q3 * Q4).size == 12
+
+
+# ------------------------------------------------- forms and large systems (issue 12)
+import random  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from bhutils.casadi_bridge import to_casadi  # noqa: E402
+
+
+def _rates_at(S, point):
+    """ẋ of a system at a point: its right-hand side, or the first block of mass⁻¹·rhs."""
+    r = np.array([float(sp.sympify(e).xreplace(point)) for e in S.rhs])
+    if S.mass is None:
+        return r, np.zeros(0)
+    M = np.array(S.mass.xreplace(point).evalf(), dtype=float)
+    y = np.linalg.solve(M, r)
+    return y[: S.size], y[S.size:]
+
+
+def _random_point(S, seed, params=None):
+    rng = random.Random(seed)
+    point = {s: rng.uniform(-0.8, 0.8) for s in S.states}
+    point.update(params or {})
+    return point
+
+
+def _falling_disc_torques():
+    """The falling disc (gravity, two constraints) with a torque cost ½(Q₁² + Q₂² + Q₃²)."""
+    E = examples.falling_disc(dynamic=True)
+    return E, half * sum(Q**2 for Q in E.basis.Q[2:])
+
+
+@pytest.mark.parametrize("make, params", [
+    (lambda: (examples.vertical_disc(dynamic=True), None), {}),
+    (lambda: (examples.rigid_body(inertia=(1, 2, 3)), None), {}),
+    (_falling_disc_torques, None),
+    (lambda: (examples.planar_arm(2), None), {}),
+], ids=["vertical-disc", "rigid-body-123", "falling-disc", "arm-2"])
+def test_theorem2_mass_matrix_form_equals_explicit(make, params):
+    """The descriptor form (Q, Q̇, Q̈ algebraic) and the explicit form are the same equations."""
+    E, cost = make()
+    cost = E.cost if cost is None else cost
+    B = E.basis
+    Se = dynamic_optimal_control(B, E.lagrangian, cost, form="explicit")
+    Sm = dynamic_optimal_control(B, E.lagrangian, cost, form="mass-matrix")
+    assert Se.mass is None and Sm.mass is not None and Sm.states == Se.states
+    k = B.n - B.m
+    assert [str(z) for z in Sm.algebraic] == ([str(Q) for Q in B.Q[B.m:]] + [f"Qdot_{l}" for l in B.labels[B.m:]]
+                                              + [f"Qddot_{l}" for l in B.labels[B.m:]])
+    values = {p: v for p, v in E.values.items()} if params is None else params
+    for seed in range(3):
+        point = _random_point(Se, seed, values)
+        fe, _ = _rates_at(Se, point)
+        fm, z = _rates_at(Sm, point)
+        assert np.allclose(fe, fm, rtol=1e-9, atol=1e-9 * (1 + np.abs(fe).max()))
+        # the algebraic unknowns are the forces and their time derivative
+        Q = [float(sp.sympify(Sm.controls[str(Qs)]).xreplace(point)) for Qs in B.Q[B.m:]]
+        assert np.allclose(z[:k], Q, rtol=1e-9, atol=1e-9)
+        Qdot = [float(Se.time_derivative(sp.sympify(Se.controls[str(Qs)])).xreplace(point)) for Qs in B.Q[B.m:]]
+        assert np.allclose(z[k:2 * k], Qdot, rtol=1e-8, atol=1e-8)
+
+
+def test_theorem2_non_quadratic_cost_substitutes_the_forces():
+    """A cost not quadratic in Q: Q, Q̇ are substituted and only Q̈ stays algebraic."""
+    E = examples.planar_arm(2)
+    B = E.basis
+    Q1, Q2 = B.Q
+    cost = half * (Q1**2 + Q2**2) + Q1**4 / 4
+    Se = dynamic_optimal_control(B, E.lagrangian, cost, form="explicit")
+    Sm = dynamic_optimal_control(B, E.lagrangian, cost, form="mass-matrix")
+    assert [str(z) for z in Sm.algebraic] == ["Qddot_1", "Qddot_2"]
+    point = _random_point(Se, 4)
+    assert np.allclose(_rates_at(Se, point)[0], _rates_at(Sm, point)[0], rtol=1e-9)
+
+
+def test_theorem2_cost_without_forces_in_mass_matrix_form():
+    """C(q, u, a) given directly: H ȷ̇ = b without algebraic unknowns."""
+    E = examples.vertical_disc(dynamic=True)
+    B = E.basis
+    a3, a4 = B.a[2:]
+    x, y, th, ph = B.q
+    C = (1 + sp.cos(ph) ** 2) * a3**2 + a4**2 + a3 * a4 / 2
+    Se = dynamic_optimal_control(B, None, C, form="explicit")
+    Sm = dynamic_optimal_control(B, None, C, form="mass-matrix")
+    assert Sm.algebraic == ()
+    point = _random_point(Se, 1)
+    assert np.allclose(_rates_at(Se, point)[0], _rates_at(Sm, point)[0], rtol=1e-9)
+
+
+def _arm_theorem2_by_hand(k):
+    """The k-link arm's eqs. (12)-(13) from the expanded cost, written independently of bhutils.
+
+    Q_i = d/dt ∂L/∂q̇_i − ∂L/∂q_i with L from the example, C = ½ΣQ², κ = ∂C/∂u − d/dt ∂C/∂a and
+    b = d/dt κ − ∂C/∂q (Ψ = 1: θ = q, γ = 0), H = ∂²C/∂a²; then ȷ̇ = H⁻¹ b.
+    """
+    E = examples.planar_arm(k)
+    B = E.basis
+    q, u, a, j = B.q, B.u, B.a, B.jerk
+    L = E.lagrangian.xreplace(dict(zip(B.qdot, u)))
+    Q = [sp.expand(sum(sp.diff(L, u[i], c) * v for c, v in zip(q + u, u + a)) - sp.diff(L, q[i])) for i in range(k)]
+    C = sp.expand(half * sum(e**2 for e in Q))
+
+    def ddt(e):
+        return sum(sp.diff(e, c) * v for c, v in zip(q + u + a, u + a + j))
+
+    kappa = [sp.diff(C, u[i]) - ddt(sp.diff(C, a[i])) for i in range(k)]
+    b = [ddt(kappa[i]) - sp.diff(C, q[i]) for i in range(k)]
+    H = sp.hessian(C, a)
+    return E, b, H
+
+
+def test_arm_theorem2_matches_hand_derivation():
+    k = 2
+    E, b, H = _arm_theorem2_by_hand(k)
+    S = dynamic_optimal_control(E.basis, E.lagrangian, E.cost, form="mass-matrix")
+    for seed in range(2):
+        point = _random_point(S, seed)
+        snap = np.linalg.solve(np.array(H.xreplace(point).evalf(), dtype=float),
+                               np.array([float(e.xreplace(point)) for e in b]))
+        f, _ = _rates_at(S, point)
+        assert np.allclose(f[3 * k:], snap, rtol=1e-8, atol=1e-8 * np.abs(snap).max())
+        assert np.allclose(np.array(S.hessian.xreplace(point).evalf(), dtype=float),
+                           np.array(H.xreplace(point).evalf(), dtype=float))
+
+
+def test_arm_auto_form():
+    """Explicit while H is constant or at most 3×3, mass-matrix beyond (issue 12)."""
+    for k, form in ((1, None), (3, None), (4, "mass")):
+        E = examples.planar_arm(k)
+        S = dynamic_optimal_control(E.basis, E.lagrangian, E.cost)
+        assert (S.mass is not None) == (form == "mass"), k
+        assert S.size == 4 * k
+    assert len(S.algebraic) == 3 * 4
+
+
+def test_arm_descriptor_system_compiles_to_the_same_numbers():
+    """The CasADi translation of the shared expression graph evaluates as sympy does."""
+    E = examples.planar_arm(4)
+    S = dynamic_optimal_control(E.basis, E.lagrangian, E.cost)
+    f = to_casadi(list(S.rhs) + list(S.mass), [S.states], "f")
+    point = _random_point(S, 2)
+    got = np.array(f([point[s] for s in S.states])).ravel()
+    want = [float(sp.sympify(e).xreplace(point)) for e in list(S.rhs) + list(S.mass)]
+    assert np.allclose(got, want, rtol=1e-10, atol=1e-10)
+
+
+def test_theorem1_mass_matrix_form_equals_explicit():
+    E = examples.heisenberg()
+    B = E.basis
+    x, y, z = B.q
+    u2, u3 = B.u_free
+    C = half * (1 + x**2) * u2**2 + half * (2 + sp.sin(y)) * u3**2 + u2 * u3 / 3
+    Se = kinematic_optimal_control(B, C, form="explicit")
+    Sm = kinematic_optimal_control(B, C, form="mass-matrix")
+    assert Sm.mass is not None and Sm.mass[B.n:B.n + 2, B.n:B.n + 2] == Se.hessian
+    for seed in range(3):
+        point = _random_point(Se, seed)
+        assert np.allclose(_rates_at(Se, point)[0], _rates_at(Sm, point)[0], rtol=1e-9)
+
+
+def test_generalised_heisenberg_theorem1():
+    """2k + 1 coordinates: ẋ_i = u_{x_i}, ẏ_i = u_{y_i}, ż = Σ(y_i u_{x_i} − x_i u_{y_i}),
+    u̇_{x_i} = −2μu_{y_i}, u̇_{y_i} = 2μu_{x_i}, μ̇ = 0 (§4.2 for each plane)."""
+    k = 6
+    E = examples.generalised_heisenberg(k)
+    B = E.basis
+    S = kinematic_optimal_control(B, E.cost)
+    assert S.mass is None and S.size == 2 * B.n
+    xs, ys, z = B.q[:k], B.q[k:2 * k], B.q[-1]
+    ux, uy = B.u[1:k + 1], B.u[k + 1:]
+    (mu,) = B.mu
+    printed = {**{xs[i]: ux[i] for i in range(k)}, **{ys[i]: uy[i] for i in range(k)},
+               z: sum(ys[i] * ux[i] - xs[i] * uy[i] for i in range(k)),
+               **{ux[i]: -2 * mu * uy[i] for i in range(k)}, **{uy[i]: 2 * mu * ux[i] for i in range(k)}, mu: 0}
+    assert set(printed) == set(S.states)
+    for s, v in printed.items():
+        assert sp.expand(S[s] - v) == 0, s
+    # k = 1 is the paper's system exactly
+    one = kinematic_optimal_control(examples.generalised_heisenberg(1).basis, examples.heisenberg().cost)
+    assert one.rhs == kinematic_optimal_control(examples.heisenberg().basis, examples.heisenberg().cost).rhs
+
+
+def test_chained_form_theorem1_matches_the_defining_formula():
+    """n = 10 (sparse path): eqs. (9)-(11) recomputed here densely from Ψ at random points."""
+    E = examples.chained_form(10)
+    B = E.basis
+    S = kinematic_optimal_control(B, E.cost)
+    n, m = B.n, B.m
+    for seed in range(2):
+        point = _random_point(S, seed)
+        Psi = np.array(B.Psi.xreplace(point).evalf(), dtype=float)
+        Phi = np.linalg.inv(Psi)
+        G = np.zeros((n, n, n))
+        for s in range(n):
+            J = np.array(B.Psi[s, :].jacobian(B.q).xreplace(point).evalf(), dtype=float)
+            G[s] = Phi.T @ (J - J.T) @ Phi
+        u = np.array([0.0] * m + [point[v] for v in B.u_free])
+        mu = np.array([point[v] for v in B.mu])
+        p = u.copy()  # ∂C/∂u^J = u^J for C = ½(u_{n−1}² + u_n²); C does not depend on q
+        want_u = [sum(p[J] * G[J, S_, I] * u[S_] for J in range(m, n) for S_ in range(m, n))
+                  + sum(mu[t] * G[t, S_, I] * u[S_] for t in range(m) for S_ in range(m, n)) for I in range(m, n)]
+        want_mu = [sum(p[J] * G[J, S_, s] * u[S_] for J in range(m, n) for S_ in range(m, n))
+                   + sum(mu[t] * G[t, S_, s] * u[S_] for t in range(m) for S_ in range(m, n)) for s in range(m)]
+        f = np.array([float(e.xreplace(point)) for e in S.rhs])
+        assert np.allclose(f[:n], Phi[:, m:] @ u[m:])
+        assert np.allclose(f[n:n + n - m], want_u, atol=1e-12)
+        assert np.allclose(f[2 * n - m:], want_mu, atol=1e-12)
+
+
+def test_bad_form():
+    E = examples.heisenberg()
+    with pytest.raises(ValueError, match="form must be one of"):
+        kinematic_optimal_control(E.basis, E.cost, form="implicit")
+    E = examples.vertical_disc(dynamic=True)
+    with pytest.raises(ValueError, match="form must be one of"):
+        dynamic_optimal_control(E.basis, E.lagrangian, E.cost, form="descriptor")
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True])
+def test_family_builders_reject_bad_sizes(bad):
+    for make in (examples.planar_arm, examples.generalised_heisenberg):
+        with pytest.raises(ValueError, match="needs"):
+            make(bad)
+    with pytest.raises(ValueError, match="needs n ≥ 3"):
+        examples.chained_form(2 if bad == 0 else bad)

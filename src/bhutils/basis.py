@@ -32,12 +32,16 @@ Matrix([
 
 from __future__ import annotations
 
+import cmath
+import random
 from collections.abc import Iterable, Mapping, Sequence
 from functools import cached_property
 from typing import Callable
 
+import numpy as np
 import sympy as sp
 from sympy.printing.conventions import split_super_sub
+from sympy.simplify.fu import TR8
 
 from .errors import ShapeError, SingularError, SymbolError
 
@@ -48,6 +52,11 @@ __all__ = [
     "check_transpositional_relation",
     "simplify_expr",
     "identically_singular",
+    "tidy",
+    "node_count",
+    "Derivatives",
+    "Substitution",
+    "replace",
 ]
 
 Simplifier = Callable[[sp.Expr], sp.Expr]
@@ -55,12 +64,97 @@ Simplifier = Callable[[sp.Expr], sp.Expr]
 
 _TRIG = (sp.sin, sp.cos, sp.tan, sp.cot, sp.sec, sp.csc)
 
+# ---------------------------------------------------------------------------- how much to simplify
+# The paper's examples are small, and the book prints and asserts their equations in
+# simplified form.  A user's system may be large; there a blanket simplification costs
+# minutes (sympy's simplify and trigsimp are superlinear in the expression) and buys
+# nothing: the equations are compiled, never read.  So every expression is simplified
+# according to its size and kind (see :func:`tidy`), and these thresholds say where.
+
+#: Expressions containing functions (sin, cos, ...) get the full simplifier up to this
+#: many nodes.  The largest the paper's examples simplify has 887 (the falling disc's
+#: Boltzmann–Hamel equations with gravity).
+SIMPLIFY_NODES = 1500
+#: Function-free (rational) expressions are brought to canonical form by expansion and
+#: cancellation up to this many nodes.
+EXPAND_NODES = 6000
+#: Inside simplify_expr, a trigonometric coefficient of at most this many nodes, whose
+#: arguments are plain symbols, gets sympy.simplify (the paper's reach 124); others get
+#: the product-to-sum normal form, which is linear in their size.
+COEFFICIENT_NODES = 150
+#: Ψ up to this size is inverted and Hamel coefficients computed densely, exactly as
+#: the book prints them; larger Ψ goes through its block-triangular structure.
+SMALL_BASIS = 8
+
+
+def node_count(expr, limit: int | None = None) -> int:
+    """The number of nodes of the expression tree (shared subtrees counted each time).
+
+    With ``limit`` the count stops at ``limit + 1``: a cheap test "is this expression
+    small?" that never walks a large tree to the end.
+    """
+    stack = [sp.sympify(expr)]
+    count = 0
+    while stack:
+        e = stack.pop()
+        count += 1
+        if limit is not None and count > limit:
+            return count
+        stack.extend(e.args)
+    return count
+
+
+def _survey(expr, limit: int, expand_limit: int) -> tuple[int, bool, bool]:
+    """(nodes, has functions, has trigonometric functions of non-symbols), in one walk.
+
+    The walk stops as soon as the answer to "is it small enough to simplify?" is no:
+    beyond ``expand_limit`` nodes, or beyond ``limit`` once a function was seen (the
+    count returned is then only a lower bound).
+    """
+    stack = [expr]
+    count, functions, compound = 0, False, False
+    while stack:
+        e = stack.pop()
+        count += 1
+        if isinstance(e, sp.Function):
+            functions = True
+            if isinstance(e, _TRIG) and not e.args[0].is_Symbol:
+                compound = True
+        if count > expand_limit or (functions and count > limit):
+            break
+        stack.extend(e.args)
+    return count, functions, compound
+
+
+def _compound_trig(c: sp.Expr) -> bool:
+    """True if some trigonometric function in c has an argument that is not a plain symbol."""
+    return any(not f.args[0].is_Symbol for f in c.atoms(*_TRIG))
+
+
+def _has_denominator(e: sp.Expr) -> bool:
+    return any(p.exp.is_negative and not p.base.is_number for p in e.atoms(sp.Pow))
+
+
+def _product_to_sum(c: sp.Expr) -> sp.Expr:
+    """A normal form of a polynomial in sines and cosines: products turned into sums.
+
+    sin a sin b = ½(cos(a − b) − cos(a + b)) and its siblings make every product of
+    trigonometric functions a linear combination of sines and cosines of sums of
+    angles; after expansion equal polynomials (e.g. sin q₁ sin(q₁ + q₂) +
+    cos q₁ cos(q₁ + q₂) and cos q₂) have equal forms.  It costs time linear in the
+    size of c, where sympy.simplify can take seconds on one coefficient.
+    """
+    out = sp.expand(TR8(c))
+    return out if node_count(out) <= node_count(c) else sp.factor_terms(c)
+
 
 def _simplify_coefficient(c: sp.Expr) -> sp.Expr:
     if c.is_number or c.is_Symbol:
         return c
     if c.has(*_TRIG):
-        return sp.simplify(c)
+        if not _compound_trig(c) and node_count(c, COEFFICIENT_NODES) <= COEFFICIENT_NODES:
+            return sp.simplify(c)
+        return _product_to_sum(c)
     return sp.factor_terms(sp.cancel(c))
 
 
@@ -80,9 +174,20 @@ def simplify_expr(expr: sp.Expr) -> sp.Expr:
     Calling ``sympy.simplify`` on the whole expression costs tens of seconds on
     the falling disc and still misses identities; simplifying numerator and
     denominator coefficient by coefficient (each a small function of q) is fast
-    and reaches sin² + cos² = 1 reliably.  Correctness never depends on how far
-    an expression is simplified: every comparison in the book simplifies a
-    difference.
+    and reaches sin² + cos² = 1 reliably.  A coefficient whose trigonometric
+    arguments are sums of angles (a chain of links), or a large one, is put in
+    product-to-sum normal form instead of calling ``sympy.simplify`` on it.
+    Correctness never depends on how far an expression is simplified: every
+    comparison in the book simplifies a difference.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> a, b, u = sp.symbols("a b u")
+    >>> simplify_expr(u**2 * (sp.sin(a)**2 + sp.cos(a)**2))
+    u**2
+    >>> simplify_expr(u * (sp.sin(a) * sp.sin(a + b) + sp.cos(a) * sp.cos(a + b)))
+    u*cos(b)
     """
     expr = sp.sympify(expr)
     if expr.is_number or expr.is_Symbol:
@@ -90,6 +195,13 @@ def simplify_expr(expr: sp.Expr) -> sp.Expr:
     # Symbols that occur outside every function call are polynomial generators.
     inside = set().union(*[f.free_symbols for f in expr.atoms(sp.Function)]) if expr.atoms(sp.Function) else set()
     gens = sorted((s for s in expr.free_symbols if s not in inside), key=str)
+    if not _has_denominator(expr) and (_compound_trig(expr) or node_count(expr, GROWTH_NODES) > GROWTH_NODES):
+        # A large polynomial, or a chain's (sums of angles): coefficient by coefficient,
+        # without the rational normalisation (cancel, factor_terms) that costs most of the time.
+        try:
+            return _simplify_polynomial(expr, gens)
+        except sp.PolynomialError:
+            pass
     num, den = sp.fraction(sp.cancel(sp.together(expr)))
     try:
         num, den = _simplify_polynomial(num, gens), _simplify_polynomial(den, gens)
@@ -99,21 +211,302 @@ def simplify_expr(expr: sp.Expr) -> sp.Expr:
     return sp.factor_terms(sp.cancel(out)) if not out.has(*_TRIG) else out
 
 
+def _canonical_rational(expr: sp.Expr) -> sp.Expr:
+    """A function-free expression in canonical form: expanded, or num/den cancelled."""
+    expanded = sp.expand(expr)
+    if not _has_denominator(expanded):
+        return expanded  # a polynomial: the expanded form is canonical
+    num, den = sp.fraction(sp.cancel(expr))
+    return sp.expand(num) / sp.factor(den)
+
+
+#: A function-free polynomial larger than this is expanded rather than simplified (see tidy);
+#: the paper's reach 16 nodes.
+RATIONAL_NODES = 60
+#: A simplified form with more nodes than this and than its input is discarded (see tidy).
+GROWTH_NODES = 400
+#: Expressions with trigonometric functions of sums of angles (chains of links; none in
+#: the paper) are simplified only up to this size: their normal forms grow quickly.
+COMPOUND_NODES = 200
+
+
+def tidy(expr, simplify: Simplifier | None = simplify_expr, *, limit: int = SIMPLIFY_NODES,
+         expand_limit: int = EXPAND_NODES, canonical: bool = False) -> sp.Expr:
+    """Simplify an expression as far as its size and kind make affordable.
+
+    * Numbers and symbols are returned as they are.
+    * A function-free expression goes to ``simplify`` like any other, or with
+      ``canonical=True`` (or if it is a polynomial of more than
+      :data:`RATIONAL_NODES` nodes) is expanded (a polynomial) or cancelled (a
+      rational function) up to ``expand_limit`` nodes: exact, canonical and fast.
+    * An expression with functions of at most ``limit`` nodes (at most
+      :data:`COMPOUND_NODES` if some trigonometric argument is a sum of angles) goes
+      to ``simplify`` (by default :func:`simplify_expr`); its result is kept unless
+      it is larger than both the input and :data:`GROWTH_NODES` nodes.
+    * Anything larger is returned unchanged: expanding or simplifying it would
+      cost more than it saves, and shared subexpressions stay shared.
+
+    The paper's examples lie well below both thresholds, so their equations keep
+    the exact simplified forms the book prints.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> x, y = sp.symbols("x y")
+    >>> tidy((x + y)**2 - y**2)
+    x*(x + 2*y)
+    >>> tidy((x + y)**2 - y**2, canonical=True)
+    x**2 + 2*x*y
+    >>> big = sp.Mul(*[x + k for k in range(12)])      # 12 linear factors
+    >>> tidy(big, canonical=True, expand_limit=20) == big   # left alone: too large to expand
+    True
+    """
+    expr = sp.sympify(expr)
+    if expr.is_number or expr.is_Symbol:
+        return expr
+    size, functions, compound = _survey(expr, limit, expand_limit)
+    if not functions and (canonical or (size > RATIONAL_NODES and not _has_denominator(expr))):
+        # Rational: canonical by expansion.  A polynomial beyond RATIONAL_NODES gets that even
+        # without ``canonical``: simplify_expr's cancellation over many generators is slow.
+        return _canonical_rational(expr) if size <= expand_limit else expr
+    if compound:
+        limit = min(limit, COMPOUND_NODES)
+    if simplify is None or size > limit:
+        return expr
+    out = simplify(expr)
+    # Simplifiers expand; a simplified form much larger than the input is no simplification.
+    if node_count(out, GROWTH_NODES) > GROWTH_NODES and node_count(out) > node_count(expr):
+        return expr
+    return out
+
+
+class Substitution:
+    """Simultaneous substitution of symbols (as ``xreplace``), memoised over shared subexpressions.
+
+    ``xreplace`` walks a shared subexpression once per occurrence; here every
+    distinct node is rebuilt once per Substitution, across all the expressions it
+    is applied to, so shared subexpressions stay shared.
+    """
+
+    def __init__(self, mapping: Mapping):
+        self.mapping = {k: sp.sympify(v) for k, v in mapping.items()}
+        self.memo: dict = {}
+
+    def __call__(self, expr):
+        if isinstance(expr, sp.MatrixBase):
+            return expr.applyfunc(self)
+        expr = sp.sympify(expr)
+        if not self.mapping:
+            return expr
+        return self._walk(expr)
+
+    def _walk(self, e):
+        hit = self.memo.get(e)
+        if hit is not None:
+            return hit
+        out = self.mapping.get(e)
+        if out is None:
+            if not e.args:
+                out = e
+            else:
+                args = tuple(self._walk(a) for a in e.args)
+                out = e.func(*args) if any(x is not y for x, y in zip(args, e.args)) else e
+        self.memo[e] = out
+        return out
+
+
+def replace(expr, mapping: Mapping):
+    """``expr.xreplace(mapping)`` for symbols, memoised (see :class:`Substitution`)."""
+    return Substitution(mapping)(expr)
+
+
+class Derivatives:
+    """Partial and total time derivatives of expressions, memoised over shared subexpressions.
+
+    ``rates`` maps each symbol to its time derivative (symbols not in it are
+    constant): for the optimal-control theorems q ↦ Φ_S u^S, u ↦ a, a ↦ ȷ.
+    :meth:`dt` is the total derivative d/dt = Σ_x rate(x) ∂/∂x.
+
+    Each node is differentiated once with the chain rule, each distinct
+    subexpression once (memoised): d/dt cos(q₁ + q₂) is −sin(q₁ + q₂)·(u₁ + u₂)
+    with both factors shared, instead of one term per coordinate as in
+    Σ_x rate(x)·sympy.diff(e, x).  The cost is linear in the number of distinct
+    subexpressions and the result shares them, so common subexpressions stay
+    shared.  (On the paper's examples the simplified results are identical to
+    those of sympy.diff.)
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> q, u, a = sp.symbols("q u a")
+    >>> D = Derivatives({q: u, u: a})
+    >>> D.dt(sp.sin(q) * u)
+    a*sin(q) + u**2*cos(q)
+    >>> D.partial(sp.sin(q) * u, q)
+    u*cos(q)
+    """
+
+    def __init__(self, rates: Mapping):
+        self.rates = {k: sp.sympify(v) for k, v in rates.items() if v != 0}
+        self._dt: dict = {}
+        self._pd: dict = {}
+        self._fs: dict = {}
+
+    def free_symbols(self, e) -> frozenset:
+        """e.free_symbols, memoised over shared subexpressions (sympy walks them once per occurrence)."""
+        hit = self._fs.get(e)
+        if hit is None:
+            if e.is_Symbol:
+                hit = frozenset((e,))
+            elif not e.args:
+                hit = frozenset()
+            else:
+                hit = frozenset().union(*[self.free_symbols(a) for a in e.args])
+            self._fs[e] = hit
+        return hit
+
+    # -- total derivative
+    def dt(self, expr) -> sp.Expr:
+        """d/dt of ``expr`` along the rates."""
+        return self._total(sp.sympify(expr))
+
+    def _total(self, e):
+        hit = self._dt.get(e)
+        if hit is not None:
+            return hit
+        if e.is_Symbol:
+            out = self.rates.get(e, sp.S.Zero)
+        elif e.is_number or not (self.free_symbols(e) & self.rates.keys()):
+            out = sp.S.Zero
+        else:
+            out = self._chain(e, self._total)
+        self._dt[e] = out
+        return out
+
+    # -- partial derivative
+    def partial(self, expr, x: sp.Symbol) -> sp.Expr:
+        """∂expr/∂x."""
+        return self._partial(sp.sympify(expr), x)
+
+    def _partial(self, e, x):
+        key = (e, x)
+        hit = self._pd.get(key)
+        if hit is not None:
+            return hit
+        if e.is_Symbol:
+            out = sp.S.One if e == x else sp.S.Zero
+        elif e.is_number or x not in self.free_symbols(e):
+            out = sp.S.Zero
+        else:
+            out = self._chain(e, lambda s: self._partial(s, x), x)
+        self._pd[key] = out
+        return out
+
+    @staticmethod
+    def _chain(e, d, x=None):
+        """The derivative of one node, given the derivation ``d`` of its arguments."""
+        if e.is_Add:
+            return sp.Add(*[d(a) for a in e.args])
+        if e.is_Mul:
+            terms = []
+            for i, a in enumerate(e.args):
+                da = d(a)
+                if da != 0:
+                    terms.append(sp.Mul(*(e.args[:i] + (da,) + e.args[i + 1:])))
+            return sp.Add(*terms)
+        if e.is_Pow:
+            base, ex = e.args
+            db = d(base)
+            if ex.is_number:
+                return ex * base ** (ex - 1) * db if db != 0 else sp.S.Zero
+            return e * (d(ex) * sp.log(base) + ex * db / base)
+        if isinstance(e, sp.Function):
+            return sp.Add(*[e.fdiff(i + 1) * da for i, a in enumerate(e.args) if (da := d(a)) != 0])
+        # Anything else (Piecewise, Derivative, ...): sympy knows how.
+        if x is not None:
+            return sp.diff(e, x)
+        raise TypeError(f"cannot take the time derivative of {type(e).__name__} nodes")
+
+
+def _numeric_point(symbols, rng) -> dict:
+    return {s: rng.uniform(0.3, 1.3) for s in symbols}
+
+
+_CMATH = {sp.sin: cmath.sin, sp.cos: cmath.cos, sp.tan: cmath.tan, sp.exp: cmath.exp, sp.log: cmath.log,
+          sp.sinh: cmath.sinh, sp.cosh: cmath.cosh, sp.tanh: cmath.tanh, sp.asin: cmath.asin,
+          sp.acos: cmath.acos, sp.atan: cmath.atan}
+
+
+def _evaluate(e, point: Mapping, memo: dict) -> complex:
+    """The value of e at a point, in complex double precision, each distinct subexpression once."""
+    hit = memo.get(e)
+    if hit is not None:
+        return hit
+    if e.is_Symbol:
+        out = complex(point[e])
+    elif e.is_number:
+        out = complex(e)
+    elif e.is_Add:
+        out = sum(_evaluate(a, point, memo) for a in e.args)
+    elif e.is_Mul:
+        out = 1
+        for a in e.args:
+            out *= _evaluate(a, point, memo)
+    elif e.is_Pow:
+        out = _evaluate(e.args[0], point, memo) ** _evaluate(e.args[1], point, memo)
+    elif type(e) in _CMATH:
+        out = _CMATH[type(e)](_evaluate(e.args[0], point, memo))
+    else:
+        out = complex(e.xreplace({s: sp.Float(v) for s, v in point.items()}).evalf())
+    memo[e] = out
+    return out
+
+
+def _float_matrix(M: sp.MatrixBase, point: Mapping) -> np.ndarray | None:
+    """M at a point as a float array (None if an entry does not evaluate to a finite real)."""
+    out = np.zeros(M.shape)
+    memo: dict = {}
+    for (i, j), e in M.todok().items():
+        try:
+            v = _evaluate(sp.sympify(e), point, memo)
+        except (TypeError, ValueError, ZeroDivisionError, OverflowError, RecursionError, KeyError):
+            return None
+        if not np.isfinite(v) or abs(v.imag) > 1e-9 * (1 + abs(v.real)):
+            return None
+        out[i, j] = v.real
+    return out
+
+
 def identically_singular(M: sp.MatrixBase, samples: int = 3, seed: int = 0) -> bool:
     """True if det M vanishes identically, judged at random points before any symbolic work.
 
     A determinant that is nonzero at one random point is not identically zero, so the
     expensive symbolic determinant is only needed when every sample is (numerically) zero.
+    A diagonal or triangular M is singular exactly when a diagonal entry is.  A large
+    matrix (more than :data:`SMALL_BASIS` rows) is sampled in double precision (its
+    rank from the singular values) and, if singular at every sample, declared
+    singular without a symbolic determinant.
     """
     M = sp.Matrix(M)
+    k = M.shape[0]
+    if k > 1 and (M.is_upper or M.is_lower):
+        return any(identically_singular(sp.Matrix([[M[i, i]]]), samples, seed) for i in range(k))
     syms = sorted(M.free_symbols, key=str)
     if not syms:
+        if k > SMALL_BASIS:
+            A = _float_matrix(M, {})
+            if A is not None and np.linalg.matrix_rank(A) == k:
+                return False
         return sp.simplify(M.det()) == 0
-    import random
-
     rng = random.Random(seed)
+    if k > SMALL_BASIS:
+        for _ in range(samples):
+            A = _float_matrix(M, _numeric_point(syms, rng))
+            if A is not None and np.linalg.matrix_rank(A) == k:
+                return False
+        return True
     for _ in range(samples):
-        point = {s: sp.Float(rng.uniform(0.3, 1.3), 30) for s in syms}
+        point = {s: sp.Float(v, 30) for s, v in _numeric_point(syms, rng).items()}
         try:
             val = complex(M.subs(point).evalf(30).det())
         except (TypeError, ValueError, ZeroDivisionError, RecursionError):
@@ -127,10 +520,123 @@ def _simplify_matrix(M: sp.MatrixBase, simplify: Simplifier) -> sp.Matrix:
     return sp.Matrix(M.shape[0], M.shape[1], [simplify(e) for e in M])
 
 
-def _dot_name(sym: sp.Symbol) -> str:
-    """'x' -> 'xdot', 'q_1' -> 'qdot_1', so that sympy typesets \\dot{q}_{1}."""
+def _rows(M: sp.MatrixBase) -> dict:
+    """The nonzero entries of M row by row: {i: {j: M[i, j]}}."""
+    out: dict = {}
+    for (i, j), e in M.todok().items():
+        if e != 0:
+            out.setdefault(i, {})[j] = e
+    return out
+
+
+class _BlockTriangular:
+    """Ψ permuted to block upper-triangular form, found from its nonzero pattern alone.
+
+    A maximum bipartite matching of rows to columns puts nonzeros on the diagonal
+    (no perfect matching: Ψ is singular for every q); the strongly connected
+    components of the resulting directed graph are the diagonal blocks
+    (Dulmage–Mendelsohn).  det Ψ is then ± the product of the blocks'
+    determinants, and Ψ⁻¹ follows by block back substitution, touching only
+    nonzeros: O(n²) at worst for sparse Ψ instead of a dense symbolic inverse.
+    """
+
+    def __init__(self, M: sp.Matrix):
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import connected_components, maximum_bipartite_matching
+
+        n = M.shape[0]
+        self.n = n
+        self.rows = _rows(M)
+        ij = [(i, j) for i, r in self.rows.items() for j in r]
+        pattern = csr_matrix((np.ones(len(ij)), ([i for i, _ in ij], [j for _, j in ij])), shape=(n, n))
+        match = maximum_bipartite_matching(pattern, perm_type="column")  # row i ↦ column match[i]
+        if (match < 0).any():
+            raise SingularError(
+                "Psi is singular for every q: its nonzero pattern admits no perfect matching of rows to "
+                "columns (some set of rows has nonzeros in fewer columns than rows)"
+            )
+        self.col_of = [int(c) for c in match]
+        row_of = {c: i for i, c in enumerate(self.col_of)}
+        src = [i for i, j in ij if row_of[j] != i]
+        dst = [row_of[j] for i, j in ij if row_of[j] != i]
+        graph = csr_matrix((np.ones(len(src)), (src, dst)), shape=(n, n))
+        ncomp, label = connected_components(graph, directed=True, connection="strong")
+        members: list[list[int]] = [[] for _ in range(ncomp)]
+        for i, c in enumerate(label):
+            members[c].append(i)
+        succ = [set() for _ in range(ncomp)]
+        for a, b in zip(src, dst):
+            if label[a] != label[b]:
+                succ[label[a]].add(int(label[b]))
+        # Blocks sinks first: a block's rows involve only its own and later-solved unknowns.
+        order, state = [], [0] * ncomp
+        for root in range(ncomp):
+            stack = [(root, iter(succ[root]))]
+            if state[root]:
+                continue
+            state[root] = 1
+            while stack:
+                node, it = stack[-1]
+                nxt = next(it, None)
+                if nxt is None:
+                    stack.pop()
+                    order.append(node)
+                elif not state[nxt]:
+                    state[nxt] = 1
+                    stack.append((nxt, iter(succ[nxt])))
+        self.blocks = [sorted(members[c]) for c in order]  # each a list of rows, sinks first
+
+    def block_matrix(self, rows: list[int]) -> sp.Matrix:
+        cols = [self.col_of[i] for i in rows]
+        return sp.Matrix(len(rows), len(cols), lambda a, b: self.rows.get(rows[a], {}).get(cols[b], 0))
+
+    def sign(self) -> int:
+        """The sign of the column permutation that puts the matched entries on the diagonal."""
+        perm, seen, sign = self.col_of, [False] * self.n, 1
+        for i in range(self.n):
+            length, j = 0, i
+            while not seen[j]:
+                seen[j] = True
+                j = perm[j]
+                length += 1
+            if length and length % 2 == 0:
+                sign = -sign
+        return sign
+
+    def inverse_rows(self, block_inverse: Callable, simplify: Simplifier) -> dict:
+        """Ψ⁻¹ as {column index of Ψ (= row of Φ): {j: Φ[row, j]}}, nonzeros only."""
+        X: dict = {}
+        for rows in self.blocks:
+            cols = [self.col_of[i] for i in rows]
+            inside = set(cols)
+            # R_i = e_i − Σ_{col outside the block} Ψ[i, col] X[col]  for the block's rows i
+            R = []
+            for i in rows:
+                acc: dict = {i: [sp.S.One]}
+                for col, e in self.rows.get(i, {}).items():
+                    if col in inside:
+                        continue
+                    for j, v in X.get(col, {}).items():
+                        acc.setdefault(j, []).append(-e * v)
+                R.append(acc)
+            Binv = block_inverse(rows)
+            for a, col in enumerate(cols):
+                out: dict = {}
+                for b, acc in enumerate(R):
+                    w = Binv[a, b]
+                    if w == 0:
+                        continue
+                    for j, terms in acc.items():
+                        out.setdefault(j, []).extend(w * t for t in terms)
+                entries = {j: simplify(sp.Add(*terms)) for j, terms in out.items()}
+                X[col] = {j: v for j, v in entries.items() if v != 0}
+        return X
+
+
+def _dot_name(sym: sp.Symbol, mark: str = "dot") -> str:
+    """'x' -> 'xdot', 'q_1' -> 'qdot_1', so that sympy typesets \\dot{q}_{1} (``mark="ddot"``: \\ddot)."""
     base, sups, subs = split_super_sub(sym.name)
-    name = base + "dot"
+    name = base + mark
     if subs:
         name += "_" + "_".join(subs)
     if sups:
@@ -202,6 +708,42 @@ def _chart_declaration(q: tuple, periodic, equivalences) -> tuple[dict, tuple]:
     return per, tuple(eqs)
 
 
+def _hamel_nonzero(psi_rows: dict, phi_rows: dict, q: Sequence[sp.Symbol], simplify: Simplifier) -> dict:
+    """The nonzero γ^s_{pr} as {(s, p, r): value}, looping over nonzeros only.
+
+    With W^s_{ij} = ∂Ψ^s_i/∂q^j − ∂Ψ^s_j/∂q^i, γ^s_{pr} = Σ_{i<j} W^s_{ij}(Φ^i_pΦ^j_r − Φ^j_pΦ^i_r).
+    Only entries of Ψ that depend on q contribute to W, and only nonzero Φ^i_p, Φ^j_r
+    to the sum: for sparse Ψ the work is proportional to the nonzeros met, not to n³.
+    """
+    index = {c: j for j, c in enumerate(q)}
+    out: dict = {}
+    for s, row in psi_rows.items():
+        W: dict = {}
+        for i, e in row.items():
+            for c in e.free_symbols & index.keys():
+                j = index[c]
+                d = sp.diff(e, c)  # ∂Ψ^s_i/∂q^j enters W_ij with + and W_ji with −
+                if d != 0:
+                    a, b, sgn = (i, j, 1) if i < j else (j, i, -1)
+                    if a != b:
+                        W.setdefault((a, b), []).append(sgn * d)
+        acc: dict = {}
+        for (i, j), parts in W.items():
+            w = sp.Add(*parts)
+            for p_, fp in phi_rows.get(i, {}).items():
+                for r_, fr in phi_rows.get(j, {}).items():
+                    if p_ != r_:
+                        acc.setdefault((p_, r_), []).append(w * fp * fr)
+                        acc.setdefault((r_, p_), []).append(-w * fp * fr)
+        for (p_, r_), terms in acc.items():
+            if p_ < r_:  # γ is antisymmetric in (p, r): simplify one of each pair
+                v = simplify(sp.Add(*terms))
+                if v != 0:
+                    out[(s, p_, r_)] = v
+                    out[(s, r_, p_)] = -v
+    return out
+
+
 def hamel_coefficients(
     Psi, coordinates: Sequence[sp.Symbol], Phi=None, simplify: Simplifier | None = simplify_expr
 ) -> sp.Array:
@@ -221,13 +763,19 @@ def hamel_coefficients(
     Returns
     -------
     sympy.Array
-        Shape (n, n, n) with ``gamma[s, p, r]`` = γ^s_{pr} (0-based indices).
+        Shape (n, n, n) with ``gamma[s, p, r]`` = γ^s_{pr} (0-based indices); for
+        n > :data:`SMALL_BASIS` a sparse array (``ImmutableSparseNDimArray``) that
+        stores the nonzero coefficients only, computed by looping over the
+        nonzeros of Ψ and Φ.
     """
     q = _check_coordinates(coordinates)
     n = len(q)
     Psi = _as_square_matrix(Psi, n)
-    Phi = Psi.inv() if Phi is None else sp.Matrix(Phi)
     simplify = simplify or (lambda e: e)
+    if n > SMALL_BASIS:
+        Phi = QuasiBasis(q, Psi, 0, simplify=simplify).Phi if Phi is None else sp.Matrix(Phi)
+        return sp.ImmutableSparseNDimArray(_hamel_nonzero(_rows(Psi), _rows(Phi), q, simplify), (n, n, n))
+    Phi = Psi.inv() if Phi is None else sp.Matrix(Phi)
     data = []
     for s in range(n):
         # W_ij = ∂Ψ^s_i/∂q^j − ∂Ψ^s_j/∂q^i; then γ^s = Φᵀ W Φ contracts both slots at once.
@@ -287,6 +835,20 @@ class QuasiBasis:
     mu : tuple of Symbol
         Multipliers μ_σ of the m constraints (used by the optimal-control equations).
     Psi, Phi : sympy.Matrix
+    det_Psi : sympy.Expr
+        det Ψ, simplified.
+
+    Notes
+    -----
+    Up to n = :data:`SMALL_BASIS` (every example of the paper) Φ = Ψ⁻¹ and det Ψ
+    are computed densely and simplified entry by entry, and γ is a dense array.
+    A larger Ψ is permuted to block-triangular form from its nonzero pattern
+    (:class:`_BlockTriangular`): det Ψ is ± the product of the diagonal blocks'
+    determinants, each tested for vanishing identically (symbolically for small
+    blocks, at random points in double precision for large ones), Φ follows by
+    sparse block back substitution, and γ is stored sparse (its nonzeros only,
+    :attr:`gamma_nonzero`).  The work then grows with the nonzeros met, about n²
+    for a dense row or column, instead of n³ (or worse) symbolically.
     """
 
     def __init__(
@@ -347,22 +909,30 @@ class QuasiBasis:
                 f"coordinate or parameter names clash with bhutils' generated symbols: {sorted(map(str, clash))}"
             )
 
+        self._structure = None
+        self._block_dets = None
         if Phi is not None:
             Phi = _as_square_matrix(Phi, n)
             residue = (self.Psi * Phi - sp.eye(n)).applyfunc(lambda e: simplify(sp.expand(e)))
             if any(e != 0 for e in residue):
                 raise SingularError("the given Phi is not the inverse of Psi: Psi·Phi − 1 does not simplify to 0")
             self.Phi = _simplify_matrix(Phi, simplify)
+            self._phi_rows = _rows(self.Phi)
             self._det = None
-        else:
+            if point is not None:
+                self.check_invertible_at(point)
+        elif n <= SMALL_BASIS:
             det = simplify(self.Psi.det())
             if det == 0:
                 raise SingularError("Psi is singular: det(Psi) simplifies to 0, so no inverse Phi exists")
             self._det = det
-        if point is not None:
-            self.check_invertible_at(point)
-        if Phi is None:
+            if point is not None:
+                self.check_invertible_at(point)
             self.Phi = _simplify_matrix(self.Psi.inv(), simplify)
+            self._phi_rows = _rows(self.Phi)
+        else:
+            self._init_large(simplify, point)
+        self._psi_rows = _rows(self.Psi)
 
     def numeric(self, expr, args: Sequence, values: Mapping | None = None):
         """A NumPy function of ``expr`` (an expression or matrix) with the parameters given numbers.
@@ -399,14 +969,48 @@ class QuasiBasis:
 
         return constraint_basis(coordinates, constraints, free, **kwargs)
 
-    # ------------------------------------------------------------------ views
+    def _init_large(self, simplify: Simplifier, point: Mapping | None) -> None:
+        """Φ and det Ψ through the block-triangular structure of Ψ (n > SMALL_BASIS)."""
+        structure = _BlockTriangular(self.Psi)
+        inverses, dets = {}, []
+        for k, rows in enumerate(structure.blocks):
+            B = structure.block_matrix(rows)
+            if B.shape == (1, 1):
+                d = tidy(B[0, 0], simplify)
+                if d == 0:
+                    raise SingularError(f"Psi is singular: its entry {B[0, 0]} on a diagonal block simplifies to 0")
+                inverses[k] = sp.Matrix([[1 / d]])
+            else:
+                if identically_singular(B):
+                    raise SingularError(
+                        f"Psi is singular: its diagonal block on rows {rows} has a determinant that vanishes "
+                        "identically"
+                    )
+                d = tidy(B.det(), simplify) if B.shape[0] <= SMALL_BASIS else None
+                inverses[k] = B.inv() if B.shape[0] <= SMALL_BASIS else B.inv(method="LU")
+            dets.append(d)
+        self._structure = structure
+        self._block_dets = dets
+        self._det = None
+        index = {tuple(rows): k for k, rows in enumerate(structure.blocks)}
+        X = structure.inverse_rows(lambda rows: inverses[index[tuple(rows)]], lambda e: tidy(e, simplify))
+        self.Phi = sp.Matrix(sp.SparseMatrix(self.n, self.n, {(i, j): v for i, r in X.items() for j, v in r.items()}))
+        self._phi_rows = {i: dict(r) for i, r in X.items() if r}
+        if point is not None:
+            self.check_invertible_at(point)
+
     @property
     def det_Psi(self) -> sp.Expr:
-        """det Ψ, simplified (computed on first use when Φ was given)."""
-        if self._det is None:
+        """det Ψ, simplified (for a large basis formed on first use: ± the blocks' determinants multiplied)."""
+        if self._det is None and self._structure is None:  # Φ was given: det Ψ only on demand
             self._det = self._simplify(self.Psi.det())
+        if self._det is None:
+            dets = [d if d is not None else tidy(self._structure.block_matrix(rows).det(), self._simplify)
+                    for d, rows in zip(self._block_dets, self._structure.blocks)]
+            self._det = self._structure.sign() * sp.Mul(*dets)  # kept factored: expanding it helps nobody
         return self._det
 
+    # ------------------------------------------------------------------ views
     @property
     def free(self) -> range:
         """Indices I = m..n-1 of the free (unconstrained) quasi-velocities."""
@@ -427,15 +1031,36 @@ class QuasiBasis:
 
     @cached_property
     def gamma(self) -> sp.Array:
-        """Hamel coefficients, ``gamma[s, p, r]`` = γ^s_{pr} (paper §2.3)."""
-        return hamel_coefficients(self.Psi, self.q, Phi=self.Phi, simplify=self._simplify)
+        """Hamel coefficients, ``gamma[s, p, r]`` = γ^s_{pr} (paper §2.3); sparse for large n."""
+        if self.n <= SMALL_BASIS:
+            return hamel_coefficients(self.Psi, self.q, Phi=self.Phi, simplify=self._simplify)
+        return sp.ImmutableSparseNDimArray(dict(self.gamma_nonzero), (self.n,) * 3)  # sympy rewrites the dict
+
+    @cached_property
+    def gamma_nonzero(self) -> dict:
+        """The nonzero Hamel coefficients, {(s, p, r): γ^s_{pr}} (0-based)."""
+        if self.n <= SMALL_BASIS:
+            g = self.gamma
+            return {(s, p, r): g[s, p, r] for s in range(self.n) for p in range(self.n) for r in range(self.n)
+                    if g[s, p, r] != 0}
+        return _hamel_nonzero(self._psi_rows, self._phi_rows, self.q, lambda e: tidy(e, self._simplify))
+
+    @cached_property
+    def gamma_by_last(self) -> dict:
+        """The nonzero γ^s_{pr} grouped by their last index: {r: [(s, p, γ^s_{pr}), ...]}."""
+        out: dict = {}
+        for (s, p, r), v in self.gamma_nonzero.items():
+            out.setdefault(r, []).append((s, p, v))
+        return out
 
     @cached_property
     def kinematics(self) -> sp.Matrix:
         """q̇ = Φ^i_S u^S over the free quasi-velocities only (eqs. 6, 11, 24)."""
-        # Explicit shapes: sp.Matrix([]) is 0×0, which would make the m = n case 0×0 instead of n×1.
-        uf = sp.Matrix(len(self.u_free), 1, list(self.u_free))
-        return sp.Matrix(self.n, 1, [self._simplify(e) for e in self.Phi[:, self.m :] * uf])
+        rows = []
+        for i in range(self.n):
+            row = self._phi_rows.get(i, {})
+            rows.append(self.tidy(sp.Add(*[v * self.u[j] for j, v in row.items() if j >= self.m])))
+        return sp.Matrix(self.n, 1, rows)
 
     # ------------------------------------------------------------ operations
     def check_invertible_at(self, point: Mapping) -> None:
@@ -443,6 +1068,15 @@ class QuasiBasis:
         missing = set(self.q) - set(point)
         if missing:
             raise SymbolError(f"point lacks values for coordinates {sorted(map(str, missing))}")
+        if self._structure is not None:
+            # Block by block: det Ψ vanishes at the point iff one block's determinant does.
+            for rows in self._structure.blocks:
+                B = self._structure.block_matrix(rows).subs(dict(point))
+                val = sp.simplify(B.det())
+                if val == 0:
+                    raise SingularError(f"Psi is singular at the point {dict(point)}: the determinant of "
+                                        f"its diagonal block on rows {rows} is 0 there")
+            return
         val = sp.sympify(self.det_Psi).subs(dict(point))
         val = sp.nsimplify(val) if val.is_number else sp.simplify(val)
         if val == 0:
@@ -451,29 +1085,47 @@ class QuasiBasis:
     def d_dtheta(self, expr) -> sp.Matrix:
         """The column (∂expr/∂θ^i)_i = (∂expr/∂q^j Φ^j_i)_i (paper §3), at fixed u."""
         expr = sp.sympify(expr)
-        grad = sp.Matrix([[sp.diff(expr, c) for c in self.q]])
-        return (grad * self.Phi).T
+        grad = {j: sp.diff(expr, c) for j, c in enumerate(self.q) if c in expr.free_symbols}
+        return self.theta_gradient(grad)
+
+    def theta_gradient(self, grad: Mapping) -> sp.Matrix:
+        """(g_j Φ^j_i)_i for a gradient given as {j: ∂/∂q^j} (missing entries are zero)."""
+        acc: dict = {}
+        for j, g in grad.items():
+            if g == 0:
+                continue
+            for i, v in self._phi_rows.get(j, {}).items():
+                acc.setdefault(i, []).append(g * v)
+        return sp.Matrix(self.n, 1, [sp.Add(*acc.get(i, [])) for i in range(self.n)])
 
     def to_quasi(self, expr):
         """Rewrite an expression in q̇ as one in u, via q̇ = Φ u."""
-        qd = self.Phi * sp.Matrix(self.u)
-        return sp.sympify(expr).subs(dict(zip(self.qdot, qd)), simultaneous=True)
+        qd = [sp.Add(*[v * self.u[j] for j, v in self._phi_rows.get(i, {}).items()]) for i in range(self.n)]
+        return replace(expr, dict(zip(self.qdot, qd)))
 
     def to_ordinary(self, expr):
         """Rewrite an expression in u as one in q̇, via u = Ψ q̇ (inverse of :meth:`to_quasi`)."""
-        us = self.Psi * sp.Matrix(self.qdot)
-        return sp.sympify(expr).subs(dict(zip(self.u, us)), simultaneous=True)
+        us = [sp.Add(*[v * self.qdot[j] for j, v in self._psi_rows.get(i, {}).items()]) for i in range(self.n)]
+        return replace(expr, dict(zip(self.u, us)))
 
     def constrain(self, expr):
         """Apply the constraints u^σ = 0 (and a^σ = ȷ^σ = 0)."""
         zero = {s: 0 for s in self.u[: self.m] + self.a[: self.m] + self.jerk[: self.m]}
-        return sp.sympify(expr).subs(zero)
+        if not zero:
+            return sp.sympify(expr)
+        return replace(expr, zero)
 
     def simplify(self, expr):
         """The basis' simplifier, applied elementwise to matrices."""
         if isinstance(expr, sp.MatrixBase):
             return _simplify_matrix(expr, self._simplify)
         return self._simplify(expr)
+
+    def tidy(self, expr, limit: int = SIMPLIFY_NODES, canonical: bool = False):
+        """:func:`tidy` with the basis' simplifier: simplified when affordable, else unchanged."""
+        if isinstance(expr, sp.MatrixBase):
+            return expr.applyfunc(lambda e: tidy(e, self._simplify, limit=limit, canonical=canonical))
+        return tidy(expr, self._simplify, limit=limit, canonical=canonical)
 
     def allowed_symbols(self, *extra: Iterable[sp.Symbol]) -> set:
         out = set(self.q) | set(self.parameters)

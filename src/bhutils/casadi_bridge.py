@@ -39,6 +39,14 @@ def _namespace():
 def to_casadi(exprs: Sequence[sp.Expr], args: Sequence[Sequence[sp.Symbol]], name: str = "f"):
     """A ``casadi.Function`` evaluating ``exprs`` as a column, with one SX input per group in ``args``.
 
+    The sympy expressions are translated node by node, each distinct
+    subexpression once (a memoised walk of the expression graph), so a
+    subexpression shared by many equations, e.g. a quasi-force Q_I(q, u, a) in
+    every snap equation of Theorem 2, becomes one shared CasADi node.  The cost
+    is linear in the number of distinct subexpressions; ``sympy.lambdify`` (used
+    before, and still for node types without a direct CasADi counterpart) walks
+    every occurrence and runs common-subexpression elimination on the result.
+
     Parameters
     ----------
     exprs : sequence of sympy expressions
@@ -56,10 +64,73 @@ def to_casadi(exprs: Sequence[sp.Expr], args: Sequence[Sequence[sp.Symbol]], nam
     import casadi as ca
 
     groups = [list(g) for g in args]
-    flat = [s for g in groups for s in g]
     syms = [ca.SX.sym(f"{name}_in{i}", len(g)) for i, g in enumerate(groups)]
-    scalars = [syms[i][k] for i, g in enumerate(groups) for k in range(len(g))]
-    fn = sp.lambdify(flat, list(exprs), modules=[_namespace()], cse=True)
-    out = fn(*scalars)
-    col = ca.vertcat(*[ca.SX(o) if not isinstance(o, ca.SX) else o for o in out]) if out else ca.SX(0, 1)
+    leaves = {s: syms[i][k] for i, g in enumerate(groups) for k, s in enumerate(g)}
+    translate = _Translator(leaves)
+    out = [translate(sp.sympify(e)) for e in exprs]
+    col = ca.vertcat(*[o if isinstance(o, ca.SX) else ca.SX(o) for o in out]) if out else ca.SX(0, 1)
     return ca.Function(name, syms, [col])
+
+
+class _Translator:
+    """sympy expression graph → CasADi SX, memoised per distinct subexpression."""
+
+    def __init__(self, leaves: dict):
+        import casadi as ca
+
+        self.ca = ca
+        self.leaves = leaves
+        self.ns = _namespace()
+        self.memo: dict = {}
+
+    def __call__(self, expr):
+        memo = self.memo
+        stack = [(expr, False)]
+        while stack:  # post-order without recursion: deep expressions need no recursion limit
+            e, ready = stack.pop()
+            if e in memo:
+                continue
+            if ready or not e.args or not self._composite(e):
+                memo[e] = self._node(e)
+                continue
+            stack.append((e, True))
+            stack.extend((a, False) for a in e.args if a not in memo)
+        return memo[expr]
+
+    def _composite(self, e) -> bool:
+        """True for the nodes translated from their translated arguments."""
+        return e.is_Add or e.is_Mul or e.is_Pow or (isinstance(e, sp.Function) and type(e).__name__ in self.ns)
+
+    def _node(self, e):
+        memo = self.memo
+        if e.is_Symbol:
+            try:
+                return self.leaves[e]
+            except KeyError:
+                raise NameError(f"to_casadi: the symbol {e} is not among the arguments") from None
+        if e.is_number and not e.has(sp.I):
+            return float(e)
+        if e.is_Add:
+            parts = [memo[a] for a in e.args]
+            if len(parts) > 2:  # one call instead of one Python-level operator per term
+                return self.ca.sum1(self.ca.vertcat(*parts))
+            return parts[0] + parts[1]
+        if e.is_Mul:
+            parts = [memo[a] for a in e.args]
+            out = parts[0]
+            for p in parts[1:]:
+                out = out * p
+            return out
+        if e.is_Pow:
+            base, ex = memo[e.args[0]], e.args[1]
+            if ex == sp.S.Half:
+                return self.ns["sqrt"](base)
+            if ex == -1:
+                return 1 / base
+            return base ** (float(ex) if ex.is_number else memo[ex])
+        if isinstance(e, sp.Function) and type(e).__name__ in self.ns:
+            return self.ns[type(e).__name__](*[memo[a] for a in e.args])
+        # Anything else: lambdify this node with CasADi's functions, as the whole expression was before.
+        free = sorted(e.free_symbols, key=str)
+        fn = sp.lambdify(free, e, modules=[self.ns])
+        return fn(*[self.leaves[s] for s in free])

@@ -366,3 +366,129 @@ def martinet(alpha: float = 0.0, end=(1.0, 0.5, 0.2), T: float = 1.0) -> Example
     return Example(name=f"Martinet (α = {alpha:g})", section="beyond the paper", basis=B,
                    cost=half * ((1 + al * y) ** 2 * vx**2 + vy**2), T=T,
                    start=dict.fromkeys(B.q, 0.0), end=dict(zip(B.q, map(float, end))))
+
+
+# =============================================================================
+# Families of growing size (issue 12): the scaling benchmarks and tests use them.
+# Unlike the paper's four systems above they are not in the paper; each builder
+# takes the size as its argument.
+# =============================================================================
+
+__all__ += ["planar_arm", "generalised_heisenberg", "chained_form"]
+
+
+def planar_arm(k: int, T: float = 1.0) -> Example:
+    """A planar k-link arm with revolute joints, as a dynamic problem of Theorem 2 (§5).
+
+    Links of unit length, massless, with a unit point mass at the far end of each
+    link; no gravity.  The coordinates are the joint angles q_i (q_1 the angle of
+    the first link from the x-axis, q_i that of link i relative to link i − 1), so
+    the absolute angle of link j is φ_j = q_1 + … + q_j and the kinetic energy is
+
+        L = ½ Σ_{j,l} (k + 1 − max(j, l)) cos(φ_j − φ_l) φ̇_j φ̇_l .
+
+    Ψ is the identity (m = 0: u = q̇, a = q̈, Q are the joint torques) and the
+    cost is ½ Σ Q_i².  Default problem: from the bent arm q = (0, 0.3, …, 0.3)
+    at rest to q + 0.05 (every joint turned by 0.05 rad) at rest, in time T.
+
+    Without gravity the problem is scale-free in time (T only rescales the
+    solution), but it is far from convex: turning the base of a long arm is
+    expensive, and the optimal motions whip the outer links.  Measured with
+    LG collocation from 8 random starts (``solve_direct(..., starts=8)``), the
+    default problem has one minimum for k ≤ 3, two for k = 4 and several
+    within 2 % of each other for k = 6; from the straight arm (q = 0) even
+    small motions have several.
+    """
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"planar_arm needs k ≥ 1 links; got {k!r}")
+    q = sp.symbols(f"q_1:{k + 1}", real=True)
+    B = QuasiBasis(q, sp.eye(k), 0)
+    qd = B.qdot
+    phi = [sum(q[: j + 1]) for j in range(k)]
+    phid = [sum(qd[: j + 1]) for j in range(k)]
+    L = sp.Integer(0)
+    for j in range(k):
+        for l in range(k):
+            c = k - max(j, l)  # the masses beyond both joints: k + 1 − max(j, l) with 1-based j, l
+            L += half * c * sp.cos(phi[j] - phi[l]) * phid[j] * phid[l]
+    L = sp.expand(L)
+    bent = [0.0] + [0.3] * (k - 1)
+    start = {**dict(zip(q, bent)), **{u: 0.0 for u in B.u}}
+    end = {**{c: v + 0.05 for c, v in zip(q, bent)}, **{u: 0.0 for u in B.u}}
+    return Example(
+        name=f"planar {k}-link arm",
+        section="issue 12 (not in the paper)",
+        basis=B,
+        lagrangian=L,
+        cost=half * sum(Qi**2 for Qi in B.Q),
+        T=T,
+        start=start,
+        end=end,
+    )
+
+
+def generalised_heisenberg(k: int, a: float = 1.0, T: float = 1.0) -> Example:
+    """The Heisenberg system of §4.2 in 2k + 1 coordinates, a kinematic problem of Theorem 1.
+
+    Coordinates (x_1..x_k, y_1..y_k, z), one constraint ż = Σ (y_i ẋ_i − x_i ẏ_i),
+    i.e. u_1 = Σ (y_i ẋ_i − x_i ẏ_i) − ż = 0, and the controls u = (ẋ_i, ẏ_i).
+    Cost ½ Σ (ẋ_i² + ẏ_i²).  k = 1 is :func:`heisenberg` exactly.
+    Default problem: from the origin to x_i = 1/i, y_i = 0, z = a in time T (a
+    nonzero horizontal displacement, so that the minimiser is unique).
+    """
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"generalised_heisenberg needs k ≥ 1; got {k!r}")
+    xs = sp.symbols(f"x_1:{k + 1}", real=True) if k > 1 else (sp.Symbol("x", real=True),)
+    ys = sp.symbols(f"y_1:{k + 1}", real=True) if k > 1 else (sp.Symbol("y", real=True),)
+    z = sp.Symbol("z", real=True)
+    n = 2 * k + 1
+    Psi = sp.zeros(n, n)
+    for i in range(k):
+        Psi[0, i], Psi[0, k + i] = ys[i], -xs[i]
+        Psi[1 + i, i] = 1
+        Psi[1 + k + i, k + i] = 1
+    Psi[0, n - 1] = -1
+    B = QuasiBasis(list(xs) + list(ys) + [z], Psi, 1)
+    start = {c: 0.0 for c in B.q}
+    end = {**{x: 1.0 / (i + 1) for i, x in enumerate(xs)}, **{y: 0.0 for y in ys}, z: float(a)}
+    if k == 1:
+        end = {xs[0]: 0.0, ys[0]: 0.0, z: float(a)}  # the paper's problem (§4.2)
+    return Example(
+        name=f"generalised Heisenberg system, {n} coordinates",
+        section="§4.2 generalised (issue 12)",
+        basis=B,
+        cost=half * sum(u**2 for u in B.u_free),
+        T=T,
+        start=start,
+        end=end,
+    )
+
+
+def chained_form(n: int, T: float = 1.0) -> Example:
+    """The chained form in n ≥ 3 coordinates, a kinematic problem of Theorem 1.
+
+    ẋ_1 = v_1, ẋ_2 = v_2, ẋ_{j+1} = x_j v_1 (j = 2..n−1): the n − 2 constraint rows
+    u_{j-1} = ẋ_{j+1} − x_j ẋ_1 = 0 come first, then u_{n−1} = ẋ_1 = v_1, u_n = ẋ_2 = v_2.
+    Cost ½(v_1² + v_2²).  Default problem: from the origin to x_1 = 1, x_2 = 0 and
+    x_j = 0.1 for j ≥ 3, in time T.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 3:
+        raise ValueError(f"chained_form needs n ≥ 3 coordinates; got {n!r}")
+    x = sp.symbols(f"x_1:{n + 1}", real=True)
+    Psi = sp.zeros(n, n)
+    for row, j in enumerate(range(2, n)):  # the constraint ẋ_{j+1} − x_j ẋ_1 (1-based j)
+        Psi[row, j] = 1
+        Psi[row, 0] = -x[j - 1]
+    Psi[n - 2, 0] = 1
+    Psi[n - 1, 1] = 1
+    B = QuasiBasis(x, Psi, n - 2)
+    end = {x[0]: 1.0, x[1]: 0.0, **{c: 0.1 for c in x[2:]}}
+    return Example(
+        name=f"chained form, {n} coordinates",
+        section="issue 12 (not in the paper)",
+        basis=B,
+        cost=half * (B.u[n - 2] ** 2 + B.u[n - 1] ** 2),
+        T=T,
+        start={c: 0.0 for c in x},
+        end=end,
+    )

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from .basis import QuasiBasis, identically_singular
+from .basis import SIMPLIFY_NODES, Derivatives, QuasiBasis, identically_singular, node_count
 from .errors import ShapeError, SingularError
 from .system import FirstOrderSystem
 
@@ -30,17 +30,48 @@ __all__ = [
     "boltzmann_hamel",
     "quasi_lagrangian",
     "constrained_lagrangian",
+    "explicit_is_cheap",
 ]
+
+#: Forms of the equations a builder can return (see :func:`boltzmann_hamel`).
+FORMS = ("auto", "explicit", "mass-matrix")
+
+
+def _check_form(form: str) -> None:
+    if form not in FORMS:
+        raise ValueError(f"form must be one of {FORMS}; got {form!r}")
+
+
+def explicit_is_cheap(M: sp.MatrixBase, states, max_size: int = 3) -> bool:
+    """True if solving ``M x = b`` symbolically is cheap: M diagonal, constant in the states, or ≤ 3×3.
+
+    Otherwise the builders keep M as the mass matrix of a mass-matrix system and the
+    solver factorises it numerically at every evaluation.
+    """
+    if M.shape[0] <= max_size or M.is_diagonal():
+        return True
+    return not (M.free_symbols & set(states))
 
 
 def quasi_lagrangian(basis: QuasiBasis, lagrangian) -> sp.Expr:
-    """𝓛(q, u) = L(q, q̇(q, u)), the unconstrained Lagrangian in quasi-velocities (§3)."""
-    return basis.simplify(sp.expand(basis.to_quasi(lagrangian)))
+    """𝓛(q, u) = L(q, q̇(q, u)), the unconstrained Lagrangian in quasi-velocities (§3).
+
+    Expanded and simplified (the paper's examples); a Lagrangian whose expansion
+    exceeds :data:`~bhutils.basis.SIMPLIFY_NODES` nodes (e.g. the kinetic energy of a
+    long chain of links, written as ½Σ|v_i|²) is kept as given, unexpanded.
+    """
+    L = basis.to_quasi(lagrangian)
+    if node_count(L, SIMPLIFY_NODES) > SIMPLIFY_NODES:
+        return L
+    expanded = sp.expand(L)
+    if node_count(expanded, SIMPLIFY_NODES) > SIMPLIFY_NODES:
+        return L
+    return basis.simplify(expanded)
 
 
 def constrained_lagrangian(basis: QuasiBasis, lagrangian) -> sp.Expr:
     """𝓛 with u^σ = 0 substituted: the constrained Lagrangian in the free quasi-velocities."""
-    return basis.simplify(basis.constrain(quasi_lagrangian(basis, lagrangian)))
+    return basis.tidy(basis.constrain(quasi_lagrangian(basis, lagrangian)))
 
 
 @dataclass(frozen=True)
@@ -67,6 +98,11 @@ def boltzmann_hamel_terms(
 ) -> BHTerms:
     """The mass matrix and bias of eq. (5): ``M a^J + h_I = Q_I`` with u^σ = a^σ = 0.
 
+    Derivatives are taken with :class:`~bhutils.basis.Derivatives` (memoised, so
+    a large Lagrangian's shared subexpressions stay shared), the Hamel term runs
+    over the nonzero γ only, and entries are simplified as far as their size makes
+    affordable (:func:`~bhutils.basis.tidy`).
+
     Raises
     ------
     SingularError
@@ -75,19 +111,21 @@ def boltzmann_hamel_terms(
     L = _check_lagrangian(basis, lagrangian, parameters)
     m, n = basis.m, basis.n
     Lq = quasi_lagrangian(basis, L)
-    p = [sp.diff(Lq, ui) for ui in basis.u]
-    dL_dtheta = basis.d_dtheta(Lq)
-    gamma = basis.gamma
     qdot = basis.kinematics
+    # Along admissible motions u̇^σ = 0, so the transport term d/dt ∂𝓛/∂u^I − ∂p_I/∂u^J a^J
+    # is the derivative along q̇ = Φ_S u^S at fixed u.
+    D = Derivatives(dict(zip(basis.q, qdot)))
+    p = [D.partial(Lq, ui) for ui in basis.u]
+    dL_dtheta = basis.theta_gradient({j: D.partial(Lq, c) for j, c in enumerate(basis.q)
+                                      if c in Lq.free_symbols})
     uf = basis.u_free
     rows_M, rows_h = [], []
     for I in basis.free:
-        # d/dt ∂𝓛/∂u^I = ∂p_I/∂q q̇ + ∂p_I/∂u^J a^J; u̇^σ = 0 along admissible motions.
-        transport = sum(sp.diff(p[I], c) * qd for c, qd in zip(basis.q, qdot))
-        hamel = sum(p[j] * gamma[j, K, I] * basis.u[K] for j in range(n) for K in basis.free)
+        transport = D.dt(p[I])
+        hamel = sp.Add(*[p[j] * g * basis.u[K] for j, K, g in basis.gamma_by_last.get(I, ()) if K >= m])
         h = basis.constrain(transport - dL_dtheta[I] - hamel)
-        rows_h.append(basis.simplify(h))
-        rows_M.append([basis.simplify(basis.constrain(sp.diff(p[I], basis.u[J]))) for J in basis.free])
+        rows_h.append(basis.tidy(h))
+        rows_M.append([basis.tidy(basis.constrain(D.partial(p[I], basis.u[J]))) for J in basis.free])
     M = sp.Matrix(rows_M) if rows_M else sp.zeros(0, 0)
     if n - m and identically_singular(M):
         raise SingularError(
@@ -104,7 +142,9 @@ def quasi_forces(basis: QuasiBasis, lagrangian, parameters: Sequence[sp.Symbol] 
     (for the rigid body these are Euler's equations, eq. 17).
     """
     terms = boltzmann_hamel_terms(basis, lagrangian, parameters)
-    return sp.Matrix([basis.simplify(e) for e in terms.M * sp.Matrix(terms.a) + terms.h])
+    a = terms.a
+    return sp.Matrix(len(a), 1, [basis.tidy(sp.Add(*[terms.M[i, j] * a[j] for j in range(len(a))]) + terms.h[i])
+                                 for i in range(len(a))])
 
 
 def boltzmann_hamel(
@@ -115,6 +155,7 @@ def boltzmann_hamel(
     quasi_forces: Sequence | None = None,
     parameters: Sequence[sp.Symbol] = (),
     inputs: Sequence[sp.Symbol] = (),
+    form: str = "auto",
 ) -> FirstOrderSystem:
     """The Boltzmann–Hamel equations (eqs. 5–6) as 2n − m first-order equations.
 
@@ -131,12 +172,21 @@ def boltzmann_hamel(
         Constants used by L or the forces, beyond ``basis.parameters``.
     inputs : sequence of Symbol
         Exogenous inputs (e.g. torques M_x) that the forces may mention.
+    form : {"auto", "explicit", "mass-matrix"}
+        ``"explicit"`` solves eq. (5) for the quasi-accelerations symbolically,
+        u̇^I = M⁻¹(Q_I − h_I).  ``"mass-matrix"`` keeps it as M u̇ = Q − h: the
+        system's ``mass`` is diag(1, …, 1, M) and the solver factorises M
+        numerically at every evaluation, which a large M with state-dependent
+        entries needs (its symbolic inverse is enormous).  ``"auto"`` (default)
+        is explicit when M is diagonal, constant or at most 3×3 (every example
+        of the paper), mass-matrix otherwise.
 
     Returns
     -------
     FirstOrderSystem
-        States (q, u^I); ẋ = (Φ_J u^J, M⁻¹(Q_I − h_I)).
+        States (q, u^I); ẋ = (Φ_J u^J, M⁻¹(Q_I − h_I)), or in mass-matrix form.
     """
+    _check_form(form)
     if forces is not None and quasi_forces is not None:
         raise ValueError("give either forces (ordinary coordinates) or quasi_forces, not both")
     params = tuple(basis.parameters) + tuple(p for p in parameters if p not in basis.parameters)
@@ -159,10 +209,18 @@ def boltzmann_hamel(
         Q = basis.constrain(Q)
     else:
         Q = sp.zeros(n - m, 1)
-    acc = terms.M.LUsolve(Q - terms.h) if n - m else sp.zeros(0, 1)
-    rhs = list(basis.kinematics) + [basis.simplify(e) for e in acc]
+    states = tuple(basis.q) + tuple(basis.u_free)
+    explicit = form == "explicit" or (form == "auto" and explicit_is_cheap(terms.M, states))
+    mass = None
+    if explicit:
+        acc = terms.M.LUsolve(Q - terms.h) if n - m else sp.zeros(0, 1)
+        rhs = list(basis.kinematics) + [basis.tidy(e) for e in acc]
+    else:
+        rhs = list(basis.kinematics) + [basis.tidy(e) for e in Q - terms.h]
+        mass = sp.diag(sp.eye(n), terms.M)
     return FirstOrderSystem(
-        states=tuple(basis.q) + tuple(basis.u_free),
+        states=states,
+        mass=mass,
         rhs=sp.Matrix(rhs),
         parameters=params,
         inputs=inputs,
