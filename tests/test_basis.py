@@ -742,3 +742,81 @@ def test_identically_singular_large_matrices():
     T = sp.Matrix(10, 10, lambda i, j: x[i] * x[j] if j > i else (0 if i == j == 4 else (1 if i == j else 0)))
     assert identically_singular(T)
     assert not identically_singular(sp.eye(12))
+
+
+# ------------------------------------- simplification: normal forms and proofs of zero (issue 12)
+from bhutils.basis import _compound_trig, _fourier_form, _plain_form, identically_zero  # noqa: E402
+
+
+def test_multiples_of_one_angle_are_plain_sums_of_angles_are_not():
+    q1, q2, t, w = sp.symbols("q1 q2 t omega")
+    assert not _compound_trig(sin(2 * q1) + cos(q1 / 2) + sin(w * t) + cos(q1 + 1))
+    assert _compound_trig(cos(q1 + q2)) and _compound_trig(sin(2 * q1 - q2))
+
+
+def test_simplify_expr_does_not_introduce_sums_of_angles():
+    th, ph = sp.symbols("theta phi")
+    e = -sin(th) * sin(ph) * cos(ph)  # sympy.simplify writes ¼(cos(2φ + θ) − cos(2φ − θ))
+    out = simplify_expr(e)
+    assert not _compound_trig(out) and sp.expand(sp.expand_trig(out - e)) == 0
+
+
+def test_normal_forms_are_canonical():
+    q1, q2, u = sp.symbols("q1 q2 u")
+    a = sin(q1) * sin(q1 + q2) * u + cos(q1) * cos(q1 + q2) * u + sin(2 * q1 + q2) ** 2
+    b = cos(q2) * u + (1 - cos(4 * q1 + 2 * q2)) / 2
+    assert _fourier_form(a) == _fourier_form(b)
+    assert _fourier_form(cos(q1 + q2) - cos(q1) * cos(q2) + sin(q1) * sin(q2)) == 0
+    assert _plain_form(sin(2 * q1) ** 2) == _plain_form(4 * sin(q1) ** 2 - 4 * sin(q1) ** 4)
+    # a large coefficient: through the normal form, not sympy.simplify, and still to its simplest
+    big = sp.expand((sin(q1) ** 2 + cos(q1) ** 2) ** 6 * (1 + sin(q2)) ** 3)
+    assert node_count(big) > 150
+    out = simplify_expr(big)
+    assert not out.has(q1) and identically_zero(out - (1 + sin(q2)) ** 3)
+    assert node_count(out) <= node_count(sp.expand((1 + sin(q2)) ** 3))
+
+
+def test_fractions_cancel_modulo_pythagoras():
+    th = sp.Symbol("theta")
+    assert simplify_expr(-2 * sin(th) ** 2 / (cos(2 * th) - 1)) == 1
+    assert simplify_expr(-sin(2 * th) / (2 * sin(th) ** 2)) == -cos(th) / sin(th)
+
+
+def test_identically_zero_proves_and_refutes():
+    a, b, c = sp.symbols("a b c")
+    assert identically_zero(cos(2 * a - b) + cos(2 * a + b) - 2 * cos(2 * a) * cos(b))
+    assert identically_zero(sin(a + b + c) - sp.expand_trig(sin(a + b + c)))
+    assert identically_zero((1 - cos(a) ** 2) / sin(a) - sin(a))
+    assert not identically_zero(sin(a) ** 2 - cos(a) ** 2)
+    assert not identically_zero(cos(a + b) - cos(a) * cos(b) + sin(a) * sin(b) + 1e-7 * sin(a))
+    # tan and non-linear angles fall back to the simplifier, which still proves these
+    assert identically_zero(tan(a) - sin(a) / cos(a))
+    assert identically_zero(sin(a * b) ** 2 + cos(a * b) ** 2 - 1)
+
+
+def test_given_phi_is_proved_not_trusted():
+    q = sp.symbols("q1 q2")
+    Psi = sp.Matrix([[1, 0], [cos(q[0] + q[1]), 1]])
+    good = sp.Matrix([[1, 0], [-cos(q[0]) * cos(q[1]) + sin(q[0]) * sin(q[1]), 1]])  # −cos(q1 + q2), expanded
+    assert QuasiBasis(q, Psi, 0, Phi=good).Phi[1, 0] in (-cos(q[0] + q[1]), good[1, 0])
+    bad = sp.Matrix([[1, 0], [-cos(q[0]) * cos(q[1]), 1]])
+    with pytest.raises(SingularError, match="not the inverse"):
+        QuasiBasis(q, Psi, 0, Phi=bad)
+    almost = sp.Matrix([[1, 0], [-cos(q[0] + q[1]) + sp.Rational(1, 10**12) * sin(q[0]), 1]])
+    with pytest.raises(SingularError, match="not the inverse"):
+        QuasiBasis(q, Psi, 0, Phi=almost)
+
+
+def test_own_simplifier_is_applied_whatever_the_size():
+    x, y = sp.symbols("x y")
+    calls = []
+
+    def own(e):
+        calls.append(e)
+        return sp.expand(e).subs(sp.sin(x) ** 2, 1 - sp.cos(x) ** 2)
+
+    big = sum(sin(x) ** 2 * y**k + cos(x) ** 2 * y**k for k in range(200))
+    assert node_count(big) > 1500
+    assert tidy(big) is big  # simplify_expr's size limit
+    out = tidy(big, own)
+    assert calls and not out.has(sin(x))

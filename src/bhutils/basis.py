@@ -33,15 +33,17 @@ Matrix([
 from __future__ import annotations
 
 import cmath
+import functools
 import random
 from collections.abc import Iterable, Mapping, Sequence
+from fractions import Fraction
 from functools import cached_property
 from typing import Callable
 
 import numpy as np
 import sympy as sp
 from sympy.printing.conventions import split_super_sub
-from sympy.simplify.fu import TR8
+from sympy.simplify.fu import TR8, TR10
 
 from .errors import ShapeError, SingularError, SymbolError
 
@@ -53,6 +55,7 @@ __all__ = [
     "simplify_expr",
     "identically_singular",
     "tidy",
+    "identically_zero",
     "node_count",
     "Derivatives",
     "Substitution",
@@ -79,8 +82,9 @@ SIMPLIFY_NODES = 1500
 #: cancellation up to this many nodes.
 EXPAND_NODES = 6000
 #: Inside simplify_expr, a trigonometric coefficient of at most this many nodes, whose
-#: arguments are plain symbols, gets sympy.simplify (the paper's reach 124); others get
-#: the product-to-sum normal form, which is linear in their size.
+#: angles are single (φ, 2φ; no sums of different angles), gets sympy.simplify (the
+#: paper's reach 124); others get a normal form (:func:`_normal_form`: Fourier for sums
+#: of angles, sin² = 1 − cos² for single angles), which is linear in their size.
 COEFFICIENT_NODES = 150
 #: Ψ up to this size is inverted and Hamel coefficients computed densely, exactly as
 #: the book prints them; larger Ψ goes through its block-triangular structure.
@@ -105,7 +109,7 @@ def node_count(expr, limit: int | None = None) -> int:
 
 
 def _survey(expr, limit: int, expand_limit: int) -> tuple[int, bool, bool]:
-    """(nodes, has functions, has trigonometric functions of non-symbols), in one walk.
+    """(nodes, has functions, has trigonometric functions of sums of angles), in one walk.
 
     The walk stops as soon as the answer to "is it small enough to simplify?" is no:
     beyond ``expand_limit`` nodes, or beyond ``limit`` once a function was seen (the
@@ -118,7 +122,7 @@ def _survey(expr, limit: int, expand_limit: int) -> tuple[int, bool, bool]:
         count += 1
         if isinstance(e, sp.Function):
             functions = True
-            if isinstance(e, _TRIG) and not e.args[0].is_Symbol:
+            if isinstance(e, _TRIG) and _sum_of_angles(e.args[0]):
                 compound = True
         if count > expand_limit or (functions and count > limit):
             break
@@ -126,36 +130,289 @@ def _survey(expr, limit: int, expand_limit: int) -> tuple[int, bool, bool]:
     return count, functions, compound
 
 
+def _sum_of_angles(arg: sp.Expr) -> bool:
+    """True if ``arg`` is a sum of different angles (q₁ + q₂, 2φ − θ), not one angle (φ, 2φ, ωt, φ + 1)."""
+    return arg.is_Add and sum(1 for t in arg.args if t.free_symbols) > 1 and len(arg.free_symbols) > 1
+
+
 def _compound_trig(c: sp.Expr) -> bool:
-    """True if some trigonometric function in c has an argument that is not a plain symbol."""
-    return any(not f.args[0].is_Symbol for f in c.atoms(*_TRIG))
+    """True if some trigonometric function in c has a sum of different angles as its argument.
+
+    Multiples of one angle (sin 2φ), products (sin ωt) and shifts (cos(φ + 1)) are
+    plain: sympy.simplify handles them well.  Sums such as cos(q₁ + q₂) (a chain of
+    links) are not: there the Fourier normal form (:func:`_fourier_form`) is used.
+    """
+    return any(_sum_of_angles(f.args[0]) for f in c.atoms(*_TRIG))
 
 
 def _has_denominator(e: sp.Expr) -> bool:
     return any(p.exp.is_negative and not p.base.is_number for p in e.atoms(sp.Pow))
 
 
-def _product_to_sum(c: sp.Expr) -> sp.Expr:
-    """A normal form of a polynomial in sines and cosines: products turned into sums.
+def _angle_form(arg: sp.Expr) -> dict | None:
+    """The angle ``arg`` as {symbol: rational coefficient}, or None if it is not such a linear form."""
+    out = {}
+    for term, k in arg.as_coefficients_dict().items():
+        if not (term.is_Symbol and k.is_Rational):
+            return None
+        out[term] = k
+    return out
 
-    sin a sin b = ½(cos(a − b) − cos(a + b)) and its siblings make every product of
-    trigonometric functions a linear combination of sines and cosines of sums of
-    angles; after expansion equal polynomials (e.g. sin q₁ sin(q₁ + q₂) +
-    cos q₁ cos(q₁ + q₂) and cos q₂) have equal forms.  It costs time linear in the
-    size of c, where sympy.simplify can take seconds on one coefficient.
+
+def _exponential_form(c: sp.Expr):
+    """c with every sine and cosine written through z_x = exp(i x / d_x): (expression, {z: (x, d)}).
+
+    Each angle must be a linear form Σ k_x x with rational k_x (d_x clears the
+    denominators); sin a = (Z − 1/Z)/(2i), cos a = (Z + 1/Z)/2 with Z = Π z_x^(k_x d_x).
+    The z_x are algebraically independent of each other and of the other symbols,
+    so an expression is identically zero iff its exponential form is (as a rational
+    function).  None if some trigonometric function is not a sine or cosine of such an angle.
     """
-    out = sp.expand(TR8(c))
-    return out if node_count(out) <= node_count(c) else sp.factor_terms(c)
+    trig = c.atoms(*_TRIG)
+    if any(not isinstance(f, (sp.sin, sp.cos)) for f in trig):
+        return None
+    forms = {}
+    for f in trig:
+        lin = _angle_form(f.args[0])
+        if lin is None:
+            return None
+        forms[f] = lin
+    symbols = sorted(set().union(*forms.values()) if forms else set(), key=str)
+    scale = {x: functools.reduce(sp.ilcm, [int(lin[x].q) for lin in forms.values() if x in lin], 1)
+             for x in symbols}
+    z = {x: sp.Dummy(f"z_{x}") for x in symbols}
+    mapping = {}
+    for f, lin in forms.items():
+        Z = sp.Mul(*[z[x] ** int(k * scale[x]) for x, k in lin.items()])
+        mapping[f] = (Z + 1 / Z) / 2 if isinstance(f, sp.cos) else (Z - 1 / Z) / (2 * sp.I)
+    return c.xreplace(mapping), {z[x]: (x, scale[x]) for x in symbols}
+
+
+def _fourier_form(c: sp.Expr) -> sp.Expr | None:
+    """The Fourier normal form of a polynomial in sines and cosines of sums of angles.
+
+    Every product is turned into a sum (sin a sin b = ½(cos(a − b) − cos(a + b)) and
+    its siblings) through the exponential form, and terms of equal frequency are
+    collected: the result Σ_k (A_k cos(k·x) + B_k sin(k·x)) is unique, so equal
+    polynomials have equal forms (sin q₁ sin(q₁ + q₂) + cos q₁ cos(q₁ + q₂) and
+    cos q₂).  Its cost is linear in the size of the expanded products.  None if c is
+    not such a polynomial (a trigonometric function in a denominator or inside
+    another function, tan, or an angle that is not a linear form).
+    """
+    fast = _fourier_rational(c)
+    if fast is not None:
+        return fast
+    ef = _exponential_form(c)
+    if ef is None:
+        return None
+    e, zs = ef
+    if not zs:
+        return None
+    zset = set(zs)
+    acc: dict = {}
+    for term in sp.Add.make_args(sp.expand(e)):
+        key = dict.fromkeys(zs, 0)
+        coeff = []
+        for factor in sp.Mul.make_args(term):
+            base, ex = factor.as_base_exp()
+            if base in zset and ex.is_Integer:
+                key[base] += int(ex)
+            elif factor.free_symbols & zset:
+                return None  # z inside a function or a fractional power
+            else:
+                coeff.append(factor)
+        acc.setdefault(tuple(key[w] for w in zs), []).append(sp.Mul(*coeff))
+    order = list(zs)
+    out = []
+    keys = {k if next((i for i in k if i), 0) >= 0 else tuple(-i for i in k) for k in acc}
+    for k in sorted(keys):
+        neg = tuple(-i for i in k)
+        A = sp.Add(*acc.get(k, []))
+        if not any(k):
+            out.append(sp.expand(A))
+            continue
+        B = sp.Add(*acc.get(neg, []))
+        angle = sp.Add(*[sp.Rational(i, zs[w][1]) * zs[w][0] for i, w in zip(k, order) if i])
+        out.append(sp.expand(A + B) * sp.cos(angle) + sp.expand(sp.I * (A - B)) * sp.sin(angle))
+    result = sp.Add(*out)
+    return None if result.has(sp.I) else result
+
+
+def _gmul(a: tuple, b: tuple) -> tuple:
+    """Product of Gaussian rationals (re, im)."""
+    return (a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0])
+
+
+def _laurent_mul(p: dict, q: dict) -> dict:
+    """Product of Laurent polynomials {exponents: Gaussian rational}."""
+    out: dict = {}
+    for k1, c1 in p.items():
+        for k2, c2 in q.items():
+            k = tuple(i + j for i, j in zip(k1, k2))
+            c = _gmul(c1, c2)
+            old = out.get(k)
+            out[k] = c if old is None else (old[0] + c[0], old[1] + c[1])
+    return {k: c for k, c in out.items() if c[0] or c[1]}
+
+
+def _fourier_rational(c: sp.Expr) -> sp.Expr | None:
+    """:func:`_fourier_form` by exact arithmetic on Laurent polynomials, for rational coefficients.
+
+    c is read as a polynomial over QQ in its sines, cosines and other symbols; each
+    sine and cosine is a two-term Laurent polynomial in the z_x, with Gaussian
+    rational coefficients, and products are multiplied out in Python (no sympy
+    expansion with i).  None if c is not such a polynomial (the general path applies).
+    """
+    trig = c.atoms(*_TRIG)
+    if not trig or any(not isinstance(f, (sp.sin, sp.cos)) for f in trig):
+        return None
+    forms = {}
+    for f in trig:
+        lin = _angle_form(f.args[0])
+        if lin is None:
+            return None
+        forms[f] = lin
+    angles = sorted(set().union(*forms.values()), key=str)
+    scale = {x: functools.reduce(sp.ilcm, [int(lin[x].q) for lin in forms.values() if x in lin], 1) for x in angles}
+    atoms = sorted(trig, key=sp.default_sort_key)
+    others = sorted(c.free_symbols - set().union(*[f.free_symbols for f in atoms]), key=str)
+    try:
+        poly = sp.Poly(c, *atoms, *others)
+    except (sp.PolynomialError, sp.GeneratorsError):
+        return None
+    if poly.get_domain() not in (sp.ZZ, sp.QQ):
+        return None
+    half = Fraction(1, 2)
+    base = {}
+    for f in atoms:
+        k = tuple(int(forms[f].get(x, 0) * scale[x]) for x in angles)
+        nk = tuple(-i for i in k)
+        # cos a = (Z + 1/Z)/2, sin a = (Z − 1/Z)/(2i) = −(i/2) Z + (i/2)/Z
+        base[f] = {k: (half, 0), nk: (half, 0)} if isinstance(f, sp.cos) else {k: (0, -half), nk: (0, half)}
+    powers: dict = {}
+
+    def power(f, n):
+        hit = powers.get((f, n))
+        if hit is None:
+            hit = base[f] if n == 1 else _laurent_mul(power(f, n - 1), base[f])
+            powers[(f, n)] = hit
+        return hit
+
+    zero = tuple(0 for _ in angles)
+    acc: dict = {}  # frequency -> {monomial in the other symbols: Gaussian rational}
+    na = len(atoms)
+    for monom, coeff in poly.terms():
+        q = Fraction(int(coeff.numerator), int(coeff.denominator)) if poly.get_domain() == sp.QQ \
+            else Fraction(int(coeff))
+        d = {zero: (q, 0)}
+        for f, e in zip(atoms, monom[:na]):
+            if e:
+                d = _laurent_mul(d, power(f, e))
+        rest = monom[na:]
+        for k, g in d.items():
+            slot = acc.setdefault(k, {})
+            old = slot.get(rest)
+            slot[rest] = g if old is None else (old[0] + g[0], old[1] + g[1])
+    out = []
+    keys = {k if next((i for i in k if i), 0) >= 0 else tuple(-i for i in k) for k in acc}
+
+    def monomial(rest):
+        return sp.Mul(*[g**e for g, e in zip(others, rest) if e])
+
+    for k in sorted(keys):
+        pos, neg = acc.get(k, {}), acc.get(tuple(-i for i in k), {})
+        if not any(k):
+            for rest, g in pos.items():
+                if g[1]:
+                    return None
+                if g[0]:
+                    out.append(sp.Rational(g[0].numerator, g[0].denominator) * monomial(rest))
+            continue
+        angle = sp.Add(*[sp.Rational(i, scale[x]) * x for i, x in zip(k, angles) if i])
+        for rest in set(pos) | set(neg):
+            a, b = pos.get(rest, (0, 0)), neg.get(rest, (0, 0))
+            cs = (a[0] + b[0], a[1] + b[1])           # cos coefficient c_k + c_{-k}
+            sn = (-(a[1] - b[1]), a[0] - b[0])          # sin coefficient i (c_k − c_{-k})
+            if cs[1] or sn[1]:
+                return None  # not real
+            m = monomial(rest)
+            if cs[0]:
+                out.append(sp.Rational(cs[0].numerator, cs[0].denominator) * m * sp.cos(angle))
+            if sn[0]:
+                out.append(sp.Rational(sn[0].numerator, sn[0].denominator) * m * sp.sin(angle))
+    return sp.Add(*out)
+
+
+def _reduce_powers(e: sp.Expr, f=sp.sin) -> sp.Expr:
+    """fⁿx → f^(n mod 2)x (1 − g²x)^⌊n/2⌋ for f, g = sin, cos or cos, sin: Pythagoras as a rewriting rule."""
+    g = sp.cos if f is sp.sin else sp.sin
+
+    def hit(p):
+        return p.is_Pow and isinstance(p.base, f) and p.exp.is_Integer and p.exp > 1
+
+    def rewrite(p):
+        n = int(p.exp)
+        return p.base ** (n % 2) * (1 - g(p.base.args[0]) ** 2) ** (n // 2)
+
+    return sp.expand(e.replace(hit, rewrite)) if e.has(f) else e
+
+
+def _plain_form(c: sp.Expr, f=sp.sin) -> sp.Expr:
+    """A normal form of a polynomial in sines and cosines of single angles: sin²x = 1 − cos²x.
+
+    Multiple angles are expanded (sin 2φ = 2 sin φ cos φ), products multiplied out and
+    every sinⁿx reduced to sin^(n mod 2) x (1 − cos²x)^⌊n/2⌋ (``f=sp.cos``: the other
+    way round), so that equal polynomials have equal forms (each sine appears at most
+    linearly).  Linear in the size of the expanded polynomial, where sympy.simplify can
+    take seconds on one coefficient.
+    """
+    return _reduce_powers(sp.expand(sp.expand_trig(c)), f)
+
+
+def _normal_form(c: sp.Expr, f=sp.sin) -> sp.Expr:
+    """The Fourier form (sums of angles) or the plain form (single angles) of a trigonometric polynomial."""
+    if _compound_trig(c):
+        out = _fourier_form(c)
+        if out is not None:
+            return out
+        return sp.expand(TR8(c))
+    return _plain_form(c, f)
 
 
 def _simplify_coefficient(c: sp.Expr) -> sp.Expr:
+    """One coefficient (a function of q) of a polynomial in the velocities, simplified.
+
+    A small one whose angles are single (the paper's) goes to sympy.simplify, as it
+    always did; should that write a product as a sum of different angles that is
+    no shorter (−sin θ sin φ cos φ as ¼(cos(2φ + θ) − cos(2φ − θ))), the sums are
+    expanded again (−sin 2φ sin θ / 2), so that such sums do not spread from there
+    into every later expression.  A coefficient with sums of angles, or a large one,
+    gets a normal form instead (:func:`_normal_form`; for single angles the shorter
+    of the two reductions sin² → 1 − cos², cos² → 1 − sin²), kept if it is not much
+    larger than the coefficient.
+    """
     if c.is_number or c.is_Symbol:
         return c
-    if c.has(*_TRIG):
-        if not _compound_trig(c) and node_count(c, COEFFICIENT_NODES) <= COEFFICIENT_NODES:
-            return sp.simplify(c)
-        return _product_to_sum(c)
-    return sp.factor_terms(sp.cancel(c))
+    if not c.has(*_TRIG):
+        return sp.factor_terms(sp.cancel(c))
+    compound = _compound_trig(c)
+    size = node_count(c, COEFFICIENT_NODES)
+    if not compound and size <= COEFFICIENT_NODES:
+        out = sp.simplify(c)
+        if _compound_trig(out):
+            plain = [e for e in (sp.expand(TR10(out)), sp.factor_terms(c)) if not _compound_trig(e)]
+            best = min(plain, key=sp.count_ops)
+            if sp.count_ops(best) <= sp.count_ops(out):
+                out = best
+        return out
+    out = _normal_form(c)
+    if not compound:  # either reduction is canonical, and so is the shorter of the two
+        other = _normal_form(c, sp.cos)
+        if node_count(other) < node_count(out):
+            out = other
+    if node_count(out, 2 * node_count(c) + 50) > 2 * node_count(c) + 50:
+        return sp.factor_terms(c)
+    return out
 
 
 def _simplify_polynomial(p: sp.Expr, gens: list) -> sp.Expr:
@@ -175,10 +432,14 @@ def simplify_expr(expr: sp.Expr) -> sp.Expr:
     the falling disc and still misses identities; simplifying numerator and
     denominator coefficient by coefficient (each a small function of q) is fast
     and reaches sin² + cos² = 1 reliably.  A coefficient whose trigonometric
-    arguments are sums of angles (a chain of links), or a large one, is put in
-    product-to-sum normal form instead of calling ``sympy.simplify`` on it.
-    Correctness never depends on how far an expression is simplified: every
-    comparison in the book simplifies a difference.
+    arguments are sums of different angles (a chain of links: the Fourier normal
+    form, products turned into sums), or a large one (sin²x = 1 − cos²x), is put
+    in a normal form instead of calling ``sympy.simplify`` on it; multiples of
+    one angle (sin 2φ) count as single angles.  A fraction with sines and cosines
+    in its denominator is first cancelled in normal form, which finds common
+    factors modulo sin² + cos² = 1.  Correctness never depends on how far an
+    expression is simplified: every comparison in the book simplifies a
+    difference, and :func:`identically_zero` proves zeros.
 
     Examples
     --------
@@ -204,11 +465,103 @@ def simplify_expr(expr: sp.Expr) -> sp.Expr:
             pass
     num, den = sp.fraction(sp.cancel(sp.together(expr)))
     try:
-        num, den = _simplify_polynomial(num, gens), _simplify_polynomial(den, gens)
+        return _simplify_fraction(num, den, gens, reduce=True)
     except sp.PolynomialError:
         return sp.simplify(expr)
-    out = sp.factor_terms(num) / sp.factor_terms(den)
+
+
+def _simplify_fraction(num: sp.Expr, den: sp.Expr, gens: list, reduce: bool) -> sp.Expr:
+    """num/den simplified coefficient by coefficient; with ``reduce``, common trigonometric factors cancelled first.
+
+    ``cancel`` treats sin θ and cos θ as independent, so it misses a common factor that
+    is one only modulo sin² + cos² = 1 (−2 sin²θ / (cos 2θ − 1) is 1).  Numerator and
+    denominator in normal form (:func:`_normal_form`) do not: there such factors are
+    common polynomial factors, which cancel finds exactly.  Where it finds one, the
+    reduced fraction (much smaller: the front-drive car's Φ) is what gets simplified;
+    elsewhere (the paper's examples) nothing changes.
+    """
+    if reduce and den.has(*_TRIG) and not (num.has(*_TRIG[2:]) or den.has(*_TRIG[2:])):  # sines and cosines only
+        best = None
+        # Either reduction (sin² → 1 − cos² or cos² → 1 − sin²) keeps some factors intact:
+        # −sin 2θ / (2 sin²θ) = −cos θ / sin θ needs the second, cos²θ / (1 − sin²θ) the first.
+        for f in (sp.sin, sp.cos):
+            N, D = (_normal_form(e, f) if e.has(*_TRIG) else e for e in (num, den))
+            if N == 0:
+                return sp.S.Zero
+            if sp.gcd(N, D).has(*_TRIG):  # a common trigonometric factor: simplify the reduced fraction
+                num2, den2 = sp.fraction(sp.cancel(N / D))
+                alt = _simplify_fraction(num2, den2, gens, reduce=False)
+                if best is None or node_count(alt) < node_count(best):
+                    best = alt
+            if _compound_trig(D):
+                break  # the Fourier form does not depend on f
+        if best is not None:
+            return best
+    n, d = _simplify_polynomial(num, gens), _simplify_polynomial(den, gens)
+    out = sp.factor_terms(n) / sp.factor_terms(d)
     return sp.factor_terms(sp.cancel(out)) if not out.has(*_TRIG) else out
+
+
+def _numerically_nonzero(expr: sp.Expr, samples: int = 2, seed: int = 7) -> bool:
+    """True if expr is clearly nonzero at a random point (double precision, far above rounding)."""
+    syms = sorted(expr.free_symbols, key=str)
+    rng = random.Random(seed)
+    terms = sp.Add.make_args(expr)
+    for _ in range(samples):
+        point = _numeric_point(syms, rng)
+        memo: dict = {}
+        try:
+            vals = [_evaluate(t, point, memo) for t in terms]
+        except (TypeError, ValueError, ZeroDivisionError, OverflowError, RecursionError, KeyError):
+            continue
+        total, scale = sum(vals), sum(abs(v) for v in vals)
+        if not (cmath.isfinite(total) and np.isfinite(scale)):
+            continue
+        if abs(total) > 1e-8 * (1 + scale):
+            return True
+    return False
+
+
+def identically_zero(expr, simplify: Simplifier | None = simplify_expr) -> bool:
+    """True only if ``expr`` is proved to vanish identically; False if it is not (or not proved).
+
+    A value far from zero at a random point (in double precision) refutes at once.
+    The proof writes every sine and cosine of a linear form in the symbols through
+    z_x = exp(i x / d_x) (:func:`_exponential_form`): the z_x are algebraically
+    independent, so expr vanishes identically iff the numerator of its exponential
+    form, brought over one denominator and expanded, is the zero polynomial (other
+    functions are treated as independent unknowns, which can only make the test
+    stricter).  Only where that form does not apply (tan, angles that are not linear
+    forms) is ``simplify`` (and then sympy.simplify) asked for a literal 0.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> a, b = sp.symbols("a b")
+    >>> identically_zero(sp.cos(2*a - b) + sp.cos(2*a + b) - 2*sp.cos(2*a)*sp.cos(b))
+    True
+    >>> identically_zero(sp.sin(a)**2 - sp.cos(a)**2)
+    False
+    """
+    expr = sp.sympify(expr)
+    if expr == 0:
+        return True
+    if expr.is_number:
+        return sp.simplify(expr) == 0
+    if _numerically_nonzero(expr):
+        return False
+    ef = _exponential_form(expr)
+    if ef is not None and not expr.has(sp.tan, sp.cot, sp.sec, sp.csc):
+        num = sp.expand(sp.fraction(sp.together(ef[0]))[0])
+        if num == 0:
+            return True
+        exact = not (num.atoms(sp.Function) or num.atoms(sp.Float)
+                     or any(not p.exp.is_Integer for p in num.atoms(sp.Pow)))
+        if exact:
+            return False  # a nonzero polynomial in the z_x and symbols, with exact coefficients: nonzero
+    if simplify is not None and simplify(expr) == 0:
+        return True
+    return sp.simplify(expr) == 0
 
 
 def _canonical_rational(expr: sp.Expr) -> sp.Expr:
@@ -245,6 +598,10 @@ def tidy(expr, simplify: Simplifier | None = simplify_expr, *, limit: int = SIMP
       it is larger than both the input and :data:`GROWTH_NODES` nodes.
     * Anything larger is returned unchanged: expanding or simplifying it would
       cost more than it saves, and shared subexpressions stay shared.
+    * These size limits are those of :func:`simplify_expr`, whose cost grows
+      faster than the expression.  Any other ``simplify`` (a basis' own, such as
+      the bicycle's, which must cancel cos²ψ + sin²ψ wherever it occurs) is
+      applied to every expression with functions, whatever its size.
 
     The paper's examples lie well below both thresholds, so their equations keep
     the exact simplified forms the book prints.
@@ -269,9 +626,15 @@ def tidy(expr, simplify: Simplifier | None = simplify_expr, *, limit: int = SIMP
         # Rational: canonical by expansion.  A polynomial beyond RATIONAL_NODES gets that even
         # without ``canonical``: simplify_expr's cancellation over many generators is slow.
         return _canonical_rational(expr) if size <= expand_limit else expr
+    if simplify is None:
+        return expr
+    if simplify is not simplify_expr:
+        # A simplifier of the caller's own (the bicycle's: only cos²ψ + sin²ψ = 1) is part of
+        # the model: it is applied whatever the size, and its result kept.
+        return simplify(expr)
     if compound:
         limit = min(limit, COMPOUND_NODES)
-    if simplify is None or size > limit:
+    if size > limit:
         return expr
     out = simplify(expr)
     # Simplifiers expand; a simplified form much larger than the input is no simplification.
@@ -913,9 +1276,12 @@ class QuasiBasis:
         self._block_dets = None
         if Phi is not None:
             Phi = _as_square_matrix(Phi, n)
-            residue = (self.Psi * Phi - sp.eye(n)).applyfunc(lambda e: simplify(sp.expand(e)))
-            if any(e != 0 for e in residue):
-                raise SingularError("the given Phi is not the inverse of Psi: Psi·Phi − 1 does not simplify to 0")
+            # A proof, entry by entry (identically_zero): a given Φ is never accepted on trust.
+            residue = self.Psi * Phi - sp.eye(n)
+            bad = [(i, j) for (i, j), e in residue.todok().items() if not identically_zero(e, simplify)]
+            if bad:
+                raise SingularError("the given Phi is not the inverse of Psi: Psi·Phi − 1 is not identically 0 "
+                                    f"(entries {bad[:4]}{' …' if len(bad) > 4 else ''})")
             self.Phi = _simplify_matrix(Phi, simplify)
             self._phi_rows = _rows(self.Phi)
             self._det = None
@@ -1120,6 +1486,16 @@ class QuasiBasis:
         if isinstance(expr, sp.MatrixBase):
             return _simplify_matrix(expr, self._simplify)
         return self._simplify(expr)
+
+    @property
+    def own_simplifier(self) -> bool:
+        """True if the basis was given a simplifier of its own (not :func:`simplify_expr`).
+
+        Such a simplifier is part of the model (the bicycle's cancels cos²ψ + sin²ψ, which
+        keeps ψ out of its equations), so it is applied to every expression, whatever its
+        size; the size limits of :func:`tidy` are those of the default simplifier.
+        """
+        return self._simplify is not simplify_expr
 
     def tidy(self, expr, limit: int = SIMPLIFY_NODES, canonical: bool = False):
         """:func:`tidy` with the basis' simplifier: simplified when affordable, else unchanged."""

@@ -58,9 +58,13 @@ def quasi_lagrangian(basis: QuasiBasis, lagrangian) -> sp.Expr:
 
     Expanded and simplified (the paper's examples); a Lagrangian whose expansion
     exceeds :data:`~bhutils.basis.SIMPLIFY_NODES` nodes (e.g. the kinetic energy of a
-    long chain of links, written as ½Σ|v_i|²) is kept as given, unexpanded.
+    long chain of links, written as ½Σ|v_i|²) is kept as given, unexpanded, unless
+    the basis has a simplifier of its own (:attr:`~bhutils.basis.QuasiBasis.own_simplifier`),
+    which is always applied to the expanded 𝓛.
     """
     L = basis.to_quasi(lagrangian)
+    if basis.own_simplifier:  # part of the model (the bicycle's yaw): applied whatever the size
+        return basis.simplify(sp.expand(L))
     if node_count(L, SIMPLIFY_NODES) > SIMPLIFY_NODES:
         return L
     expanded = sp.expand(L)
