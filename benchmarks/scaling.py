@@ -1,0 +1,332 @@
+"""How derivation, compilation and solving scale with the size of the system (issue 12).
+
+Three families of growing size (``bhutils.examples``):
+
+* ``arm``: the planar k-link arm, Theorem 2 (dynamic, cost ½ΣQ², Ψ = 1, m = 0), 4k states;
+* ``heisenberg``: the generalised Heisenberg system in 2k + 1 coordinates, Theorem 1;
+* ``chained``: the chained form in n coordinates with n − 2 constraints, Theorem 1.
+
+Every size runs in its own fresh process (``--worker``), as the issue measured,
+and is stopped after ``--timeout`` seconds.  Per size the columns are
+
+* derive: ``kinematic_optimal_control`` / ``dynamic_optimal_control`` (the
+  example's basis included: Φ, γ, the invertibility check; the imports of
+  bhutils and of scipy.sparse.csgraph, which large bases use, are not);
+* compile: ``bhutils.compile_problem(S)`` (the CasADi translation of the system);
+* first solve: the first ``bhutils.solve(S, T, start, end)`` with defaults, which
+  includes compiling the native shooting kernels (into an empty kernel cache);
+* warm solve: the median of ``--runs`` further identical calls;
+* CasADi direct: ``bhutils.direct.solve_direct`` (LG3 collocation of the
+  original problem, IPOPT) on the smallest grid N whose cost is within 10⁻⁶
+  (relative) of the indirect cost, median of ``--runs`` warm calls; and the
+  relative difference of the two costs (the cross-check).
+
+Below the table, the growth exponent p of each column, fitted by least squares
+to time ≈ c·nᵖ (n the number of coordinates) over the sizes where the column
+is above 20 ms.
+
+Usage::
+
+    python benchmarks/scaling.py                       # the full table (tens of minutes)
+    python benchmarks/scaling.py --quick               # a few sizes per family
+    python benchmarks/scaling.py --family arm --sizes 1 2 3 --no-solve
+    python benchmarks/scaling.py --src /path/to/other/src   # measure another bhutils
+    python benchmarks/scaling.py --compare before.json after.json  # two --json runs side by side
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SRC = os.path.join(os.path.dirname(HERE), "src")
+
+#: Default sizes (the family's own size parameter) and up to which size a solve is attempted.
+SIZES = {
+    "arm": ([1, 2, 3, 4, 5, 6, 8, 10], 6),
+    "heisenberg": ([1, 2, 4, 8, 16, 32, 48, 96], 32),
+    "chained": ([3, 4, 5, 6, 8, 10, 20, 40], 10),
+}
+QUICK = {"arm": [1, 2, 3, 6], "heisenberg": [1, 4, 16, 32], "chained": [3, 5, 10]}
+DIRECT_GRIDS = (2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64)
+REL = 1e-6
+
+
+def build(family: str, size: int):
+    from bhutils import examples
+
+    if family == "arm":
+        return examples.planar_arm(size), "dynamic"
+    if family == "heisenberg":
+        return examples.generalised_heisenberg(size), "kinematic"
+    if family == "chained":
+        return examples.chained_form(size), "kinematic"
+    raise ValueError(f"unknown family {family!r}")
+
+
+def n_coordinates(family: str, size: int) -> int:
+    return {"arm": size, "heisenberg": 2 * size + 1, "chained": size}[family]
+
+
+def worker(family: str, size: int, solve_too: bool, runs: int) -> dict:
+    """Measure one size in this process; returns a JSON-able dict."""
+    out: dict = {"family": family, "size": size, "n": n_coordinates(family, size)}
+    t0 = time.perf_counter()
+    import scipy.sparse.csgraph  # noqa: F401 - imported lazily by large bases; a one-time cost, counted here
+    import bhutils
+    from bhutils.optimal import dynamic_optimal_control, kinematic_optimal_control
+
+    out["import"] = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
+    ex, kind = build(family, size)
+    if kind == "dynamic":
+        S = dynamic_optimal_control(ex.basis, ex.lagrangian, ex.cost)
+    else:
+        S = kinematic_optimal_control(ex.basis, ex.cost)
+    out["derive"] = time.perf_counter() - t0
+    out["derive_cpu"] = time.process_time() - c0
+    out["states"] = S.size
+    out["form"] = "mass-matrix" if S.mass is not None else "explicit"
+    _emit(out)
+    t0, c0 = time.perf_counter(), time.process_time()
+    cp = bhutils.compile_problem(S)
+    out["compile"] = time.perf_counter() - t0
+    out["compile_cpu"] = time.process_time() - c0
+    _emit(out)
+    if not solve_too:
+        return out
+    t0, c0 = time.perf_counter(), time.process_time()
+    try:
+        sol = bhutils.solve(cp, ex.T, ex.start, ex.end)
+    except Exception as exc:  # noqa: BLE001 - the failure is a result to report
+        out["first_solve"] = time.perf_counter() - t0
+        out["error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0][:300]}"
+        return out
+    out["first_solve"] = time.perf_counter() - t0
+    out["first_solve_cpu"] = time.process_time() - c0  # this process only (the C compiler runs in a child)
+    out["cost"] = sol.cost
+    _emit(out)
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        bhutils.solve(cp, ex.T, ex.start, ex.end)
+        times.append(time.perf_counter() - t0)
+    out["warm_solve"] = statistics.median(times)
+    _emit(out)
+    out.update(direct_column(ex, sol, runs))
+    return out
+
+
+def direct_column(ex, indirect, runs: int) -> dict:
+    """CasADi LG3 on the smallest grid of DIRECT_GRIDS within REL of the indirect cost.
+
+    The collocation starts from its own default guess; where that converges to a
+    different local minimum (the arm has several), it is started from the
+    indirect solution instead ("seeded"), so that both methods are compared on
+    the same extremal.
+    """
+    from bhutils.direct import solve_direct
+
+    ref = indirect.cost
+    for N in DIRECT_GRIDS:
+        for how, guess in (("default guess", None), ("seeded", indirect)):
+            try:
+                sol = solve_direct(ex, intervals=N, guess=guess)
+            except Exception:  # noqa: BLE001 - a grid that does not converge is skipped
+                continue
+            if abs(sol.cost - ref) <= REL * abs(ref):
+                times = []
+                for _ in range(runs):
+                    t0 = time.perf_counter()
+                    solve_direct(ex, intervals=N, guess=guess)
+                    times.append(time.perf_counter() - t0)
+                return {"direct": statistics.median(times), "direct_N": N, "direct_cost": sol.cost,
+                        "direct_guess": how, "cross_check": abs(sol.cost - ref) / abs(ref)}
+    return {"direct_note": f"no grid N ≤ {DIRECT_GRIDS[-1]} within {REL:g} of the indirect cost"}
+
+
+def _emit(out: dict) -> None:
+    """Print the partial result, so that a size stopped by the timeout still reports what it finished."""
+    print("PARTIAL " + json.dumps(out), flush=True)
+
+
+def run_size(family: str, size: int, solve_too: bool, runs: int, timeout: float, src: str) -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+    env.setdefault("BHUTILS_CACHE", tempfile.mkdtemp(prefix="bhutils-scaling-"))
+    cmd = [sys.executable, os.path.abspath(__file__), "--worker", family, str(size), "--runs", str(runs)]
+    if not solve_too:
+        cmd.append("--no-solve")
+    error = None
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+        stdout = proc.stdout
+        if proc.returncode:
+            tail = (proc.stderr.strip().splitlines() or ["?"])[-1]
+            error = f"worker exited {proc.returncode}: {tail[:200]}"
+    except subprocess.TimeoutExpired as exc:
+        stdout = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")
+        error = f"stopped after {timeout:.0f} s"
+    last: dict = {"family": family, "size": size, "n": n_coordinates(family, size)}
+    for line in stdout.splitlines():
+        if line.startswith(("PARTIAL ", "RESULT ")):
+            last = json.loads(line.split(" ", 1)[1])  # the latest (most complete) report
+    if error:
+        last["error"] = error
+        if "stopped" in error and "derive" not in last:
+            last["timeout"] = timeout
+    last["wall"] = time.perf_counter() - t0
+    return last
+
+
+def fit_exponent(rows: list[dict], key: str, floor: float = 0.02):
+    """Least-squares p in t ≈ c·nᵖ over the rows where ``key`` is measured and above ``floor``."""
+    pts = [(math.log(r["n"]), math.log(r[key])) for r in rows if r.get(key) and r[key] >= floor]
+    if len(pts) < 2 or len({x for x, _ in pts}) < 2:
+        return None
+    mx = sum(x for x, _ in pts) / len(pts)
+    my = sum(y for _, y in pts) / len(pts)
+    return sum((x - mx) * (y - my) for x, y in pts) / sum((x - mx) ** 2 for x, _ in pts)
+
+
+FAMILY_TITLES = {
+    "arm": "planar k-link arm, Theorem 2 (size = k = n)",
+    "heisenberg": "generalised Heisenberg, Theorem 1 (size = k, n = 2k + 1)",
+    "chained": "chained form, Theorem 1 (size = n)",
+}
+
+
+def markdown(results: dict, title: str) -> str:
+    def f(v, fmt=".3g"):
+        return "–" if v is None else format(v, fmt)
+
+    lines = [f"### {title}", ""]
+    for family, rows in results.items():
+        lines += [f"#### {FAMILY_TITLES[family]}", "",
+                  "| size | n | states | form | derive (s) | compile (s) | derive + compile CPU (s) | "
+                  "first solve (s) | warm solve (s) | CasADi direct (s) | N | costs agree to | note |",
+                  "|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+        for r in rows:
+            note = r.get("error") or r.get("direct_note") or ""
+            if r.get("direct_guess") == "seeded":
+                note = (note + "; " if note else "") + "collocation seeded by the indirect solution"
+            cpu = (r["derive_cpu"] + r["compile_cpu"]) if "compile_cpu" in r else None
+            derive = r.get("derive")
+            if derive is None and "timeout" in r:
+                derive_s = f"> {r['timeout']:.0f}"
+            else:
+                derive_s = f(derive)
+            lines.append(
+                f"| {r['size']} | {r['n']} | {r.get('states', '–')} | {r.get('form', '–')} | {derive_s} | "
+                f"{f(r.get('compile'))} | {f(cpu)} | {f(r.get('first_solve'))} | {f(r.get('warm_solve'))} | "
+                f"{f(r.get('direct'))} | {r.get('direct_N', '–')} | {f(r.get('cross_check'), '.1e')} | {note} |")
+        fits = []
+        for key, label in (("derive", "derive"), ("compile", "compile"), ("warm_solve", "warm solve"),
+                           ("direct", "CasADi direct")):
+            p = fit_exponent(rows, key)
+            if p is not None:
+                fits.append(f"{label} ∝ n^{p:.2f}")
+        if fits:
+            lines += ["", "Fitted growth (least squares over the sizes above 20 ms): " + ", ".join(fits) + "."]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def compare(before: dict, after: dict) -> str:
+    """A Markdown table of two runs' measurements side by side (``--compare BEFORE.json AFTER.json``)."""
+    def f(v, fmt=".3g"):
+        return "–" if v is None else format(v, fmt)
+
+    lines = []
+    for family in after:
+        old = {r["size"]: r for r in before.get(family, [])}
+        lines += [f"#### {FAMILY_TITLES[family]}", "",
+                  "| size | n | derive before (s) | derive after (s) | derive speed-up | first solve before / after (s) | "
+                  "warm solve before / after (s) | CasADi direct after (s) | note |",
+                  "|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+        for r in after[family]:
+            b = old.get(r["size"], {})
+            d0 = b.get("derive")
+            d0s = f"> {b['timeout']:.0f}" if d0 is None and "timeout" in b else f(d0)
+            d1 = r.get("derive")
+            speed = f"{d0 / d1:.0f}×" if d0 and d1 else (f"> {b['timeout'] / d1:.0f}×" if "timeout" in b and d1 else "–")
+            note = r.get("error") or ""
+            lines.append(f"| {r['size']} | {r['n']} | {d0s} | {f(d1)} | {speed} | "
+                         f"{f(b.get('first_solve'))} / {f(r.get('first_solve'))} | "
+                         f"{f(b.get('warm_solve'))} / {f(r.get('warm_solve'))} | {f(r.get('direct'))} | {note} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--family", choices=[*SIZES, "all"], default="all")
+    ap.add_argument("--sizes", type=int, nargs="*", help="sizes of the family (default: its standard list)")
+    ap.add_argument("--quick", action="store_true", help="a few sizes per family")
+    ap.add_argument("--no-solve", action="store_true", help="derive and compile only")
+    ap.add_argument("--solve-up-to", type=int, help="attempt the solves up to this size (default per family)")
+    ap.add_argument("--runs", type=int, default=3, help="warm calls whose median is reported (default 3)")
+    ap.add_argument("--timeout", type=float, default=600.0,
+                    help="seconds per size (default 600; 2400 for arm sizes that are solved)")
+    ap.add_argument("--src", default=SRC, help="the bhutils source directory to measure (default: this checkout)")
+    ap.add_argument("--title", default="Scaling with the size of the system")
+    ap.add_argument("--markdown", metavar="FILE")
+    ap.add_argument("--json", metavar="FILE", help="also write the raw measurements")
+    ap.add_argument("--compare", nargs=2, metavar=("BEFORE", "AFTER"),
+                    help="print a before/after table from two --json files and exit")
+    ap.add_argument("--worker", nargs=2, metavar=("FAMILY", "SIZE"), help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+
+    if args.compare:
+        with open(args.compare[0]) as fh0, open(args.compare[1]) as fh1:
+            print(compare(json.load(fh0), json.load(fh1)))
+        return 0
+
+    if args.worker:
+        res = worker(args.worker[0], int(args.worker[1]), not args.no_solve, args.runs)
+        print("RESULT " + json.dumps(res), flush=True)
+        return 0
+
+    families = list(SIZES) if args.family == "all" else [args.family]
+    results = {}
+    for family in families:
+        sizes, solve_max = SIZES[family]
+        if args.quick:
+            sizes = QUICK[family]
+        if args.sizes:
+            sizes = args.sizes
+        if args.solve_up_to is not None:
+            solve_max = args.solve_up_to
+        rows = []
+        for size in sizes:
+            solve_this = not args.no_solve and size <= solve_max
+            timeout = max(args.timeout, 2400.0) if family == "arm" and solve_this and size >= 4 else args.timeout
+            r = run_size(family, size, solve_this, args.runs, timeout, os.path.abspath(args.src))
+            print(f"{family} {size}: " + json.dumps(r), file=sys.stderr, flush=True)
+            rows.append(r)
+        results[family] = rows
+    sys.path.insert(0, SRC)
+    from bhutils.compare import machine_description
+
+    text = markdown(results, args.title) + "\n" + machine_description()
+    print(text)
+    if args.markdown:
+        with open(args.markdown, "w") as fh:
+            fh.write(text + "\n")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(results, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
