@@ -365,9 +365,11 @@ def test_dynamic_problem_in_three_forms(name):
     S = dynamic_optimal_control(B, E.lagrangian, E.cost)
     P = dynamic_pmp(B, E.lagrangian, E.cost)
     D = dynamic_classical(B, E.lagrangian, E.cost)
-    # The chart-literal problem in every form: the three are compared on the same end point.
-    minimal = solve(S, E.T, E.start, E.end, representatives=False)
-    pmp = solve(P, E.T, E.start, E.end, representatives=False)
+    # The chart-literal problem in every form: the three are compared on the same end point.  The
+    # disc's shift has two mirror-image minima of equal cost; three seeds each (no widening of the
+    # search) reach the same one in both forms, so the motions can be compared point by point.
+    minimal = solve(S, E.T, E.start, E.end, representatives=False, starts=3)
+    pmp = solve(P, E.T, E.start, E.end, representatives=False, starts=3)
     guess = euler_poisson_map(S, D).guess(minimal) if B.m else None
     classical = solve(D, E.T, ordinary_boundary(D, E.start), ordinary_boundary(D, E.end), guess=guess,
                       representatives=False)
