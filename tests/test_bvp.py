@@ -460,3 +460,21 @@ def test_an_extremal_that_no_second_seed_confirms_widens_the_default_search():
     assert sol.info["widened"]["starts"] == 6 and sol.info["widened"]["cost_before"] == pytest.approx(three.cost)
     assert sol.cost == pytest.approx(109.54980670598951, rel=1e-9)
     assert solve(S, ex.T, ex.start, end, starts=6).cost == pytest.approx(sol.cost, rel=1e-12)
+
+
+def test_a_suspect_extremal_is_checked_against_the_direct_method_and_refused():
+    """The chained form with 9 coordinates, to the point that the constant controls (1.01, 0.52) reach
+    (cost 0.64525, μ = 0): Newton finds an extremal 3e-4 costlier whose multipliers are about 1e6 and
+    not determined.  A fine direct solution is cheaper, Newton restarted from it does not reach it to
+    1e-8, so the result is refused (status 4) instead of returned as converged."""
+    ex = E.chained_form(9)
+    S = kinematic_optimal_control(ex.basis, ex.cost)
+    x = ex.basis.q
+    v1, v2 = 1.01, 0.52
+    end = {x[0]: v1, x[1]: v2, **{x[k - 1]: v2 * v1 ** (k - 2) / math.factorial(k - 1) for k in range(3, 10)}}
+    with pytest.raises(ConvergenceError, match="cost against a fine direct solution") as err:
+        solve(S, 1.0, ex.start, end)
+    sol = err.value.solution
+    assert not sol.converged and sol.status == 4 and math.isnan(sol.cost)
+    assert sol.info["direct_check"]["direct_cost"] == pytest.approx(0.5 * (v1**2 + v2**2), rel=1e-9)
+    assert sol.attempt_cost > sol.info["direct_check"]["direct_cost"] * (1 + 1e-5)

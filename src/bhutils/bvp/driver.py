@@ -6,9 +6,11 @@ import time
 import warnings
 from dataclasses import replace
 
+import numpy as np
+
 from ..errors import BHError, ConvergenceError
-from ..solution import FLAGS, Solution
-from . import representatives
+from ..solution import FLAGS, Check, Solution, finalize
+from . import representatives, verification
 from .diagnosis import explain, nonholonomic_rank, precheck
 from .model import TwoPoint, compile
 from .options import DEFAULT_STARTS, SolveOptions
@@ -104,6 +106,8 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
         if second.converged and second.cost <= sol.cost * (1 + 1e-9) + 1e-12:
             sol = second
         sol.info["widened"] = record
+    if opts.method == "indirect" and verification.suspect(sol):
+        sol = _cross_check_with_direct(tp, sol, opts)
     sol.info["time"] = time.perf_counter() - t_begin
     sol.info["options"] = opts.given()
     if not sol.converged and opts.raise_on_failure:
@@ -126,6 +130,39 @@ def _should_widen(sol, guess, opts) -> bool:
     """The default search (no guess, ``starts`` not given) found an extremal no second seed confirms."""
     return (sol.converged and guess is None and opts.starts is None and opts.method == "indirect"
             and "not-confirmed-minimum" in sol.flags)
+
+
+def _cross_check_with_direct(tp, sol, opts) -> Solution:
+    """A suspect extremal (huge, ill-determined multipliers) against a fine direct solution.
+
+    If the direct method finds a cheaper motion, Newton is restarted from it; the cheaper
+    verified extremal is returned, and if there is none the suspect one is refused.
+    """
+    end = dict(sol.representative["end"]) if sol.representative else dict(tp.end)
+    tp_end = TwoPoint.build(tp.cp, tp.T, tp.start, end) if sol.representative else tp
+    try:
+        ref = verification.direct_cross_check(tp_end)
+    except Exception as exc:  # noqa: BLE001 - the check is extra; its failure is recorded, not fatal
+        sol.info["direct_check"] = {"error": f"{type(exc).__name__}: {exc}"}
+        return sol
+    record = {"direct_cost": None if ref is None else ref.attempt_cost, "cost_before": sol.cost}
+    if ref is None or not np.isfinite(ref.attempt_cost) or ref.attempt_cost >= sol.cost * (1 - 1e-6):
+        sol.info["direct_check"] = {**record, "verdict": "agrees" if ref is not None else "direct failed"}
+        return sol
+    second = _solve_point(tp_end, ref, opts)
+    if second.converged and second.cost <= ref.attempt_cost * (1 + 1e-8) + 1e-12:
+        second.representative = sol.representative
+        second.info["direct_check"] = {**record, "verdict": "restarted from the direct solution",
+                                       "cost_after": second.cost}
+        return second
+    rel = (sol.cost - ref.attempt_cost) / (1.0 + abs(ref.attempt_cost))
+    after = f"; Newton restarted from it reached {second.attempt_cost:.10g}" if np.isfinite(second.attempt_cost) else ""
+    check = Check("cost against a fine direct solution", rel, 1e-6, 4,
+                  f"the extremal's multipliers are huge and ill-determined, and the direct method finds "
+                  f"{ref.attempt_cost:.10g}{after}; the indirect method cannot certify this problem: use "
+                  "method='direct'")
+    sol.info["direct_check"] = {**record, "verdict": "refused"}
+    return finalize(sol, sol.checks + [check], solver_message=sol.reason)
 
 
 def _solve_point(tp, guess, opts) -> Solution:

@@ -249,3 +249,30 @@ def verify(solution: Solution, *, tol: float | None = None, verify_tol: float = 
     checks = boundary_checks(solution, tol, cp.model) + checks
     solution.flags = sorted(set(solution.flags) | set(flags))
     return finalize(solution, checks)
+
+
+#: Multipliers larger than this times (1 + |cost|) make an ill-determined extremal suspect.
+SUSPECT_MULTIPLIER = 1e3
+
+
+def suspect(solution) -> bool:
+    """An extremal the necessary conditions determine poorly: its multipliers have a kernel or an
+    ill-conditioned Newton system, and they are huge.  Such an extremal can satisfy the equations
+    to the tolerance and still not be the minimum (the chained form from n = 9)."""
+    if not solution.converged or not ({"possibly-abnormal", "ill-conditioned-multipliers"} & set(solution.flags)):
+        return False
+    big = max((float(np.max(np.abs(v))) for v in solution.costates.values()), default=0.0)
+    return big > SUSPECT_MULTIPLIER * (1.0 + abs(solution.cost))
+
+
+def direct_cross_check(tp, intervals: int = 32, tol: float = 1e-10):
+    """The original problem solved by a fine direct collocation from its default guess (a second,
+    independent method): the lightweight Solution, or None if it failed."""
+    from .. import direct
+    from .seeding import _direct_endpoints
+
+    prob = direct.direct_problem(tp.system)
+    sols = direct.collocation_starts(prob, tp.T, _direct_endpoints(tp, prob, tp.start),
+                                     _direct_endpoints(tp, prob, tp.end), parameters=tp.cp.parameters,
+                                     intervals=intervals, tol=tol, starts=1)
+    return sols[0] if sols and sols[0] is not None else None
