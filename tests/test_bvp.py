@@ -217,10 +217,13 @@ def test_guess_forms(heis, heis_solution):
 
 
 # --------------------------------------------------------------------------- bad inputs
-@pytest.mark.parametrize("T", [0.0, -1.0, float("inf"), float("nan")])
-def test_bad_T(heis, T):
+@pytest.mark.parametrize("T, why", [(0.0, "T must be"), (-1.0, "T must be"), (float("inf"), "T must be"),
+                                    (float("nan"), "T must be"), ("1", "T must be a real number"),
+                                    (True, "T must be a real number"), (None, "T must be a real number"),
+                                    (1j, "T must be a real number")])
+def test_bad_T(heis, T, why):
     ex, cp = heis
-    with pytest.raises(BHError, match="T must be"):
+    with pytest.raises(BHError, match=why):
         solve(cp, T, ex.start, ex.end)
 
 

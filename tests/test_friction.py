@@ -98,13 +98,6 @@ def test_an_integrable_constraint_is_recognised():
         solve(S, 1.0, {x: 0, y: 0, z: 0}, {x: 1.0, y: 0.5, z: 0.0})  # off the leaf: unreachable
 
 
-@pytest.mark.parametrize("T", ["1", True, None, 1j])
-def test_a_horizon_must_be_a_real_number(car, T):
-    E, S = car
-    with pytest.raises(BHError, match="T must be a real number"):
-        solve(S, T, E.start, E.end)
-
-
 def test_a_failed_solve_is_unmistakably_not_a_result(car):
     E, S = car
     with pytest.raises(ConvergenceError) as err:

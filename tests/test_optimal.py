@@ -16,7 +16,7 @@ import sympy as sp
 from bhutils import CostError, SingularError, SymbolError, examples
 from bhutils.optimal import dynamic_optimal_control, kinematic_optimal_control
 
-from test_basis import is_zero
+from test_basis import _dense_gamma_at, is_zero
 
 half = sp.Rational(1, 2)
 sin, cos, cot, csc = sp.sin, sp.cos, sp.cot, sp.csc
@@ -501,12 +501,8 @@ def test_chained_form_theorem1_matches_the_defining_formula():
     n, m = B.n, B.m
     for seed in range(2):
         point = _random_point(S, seed)
-        Psi = np.array(B.Psi.xreplace(point).evalf(), dtype=float)
-        Phi = np.linalg.inv(Psi)
-        G = np.zeros((n, n, n))
-        for s in range(n):
-            J = np.array(B.Psi[s, :].jacobian(B.q).xreplace(point).evalf(), dtype=float)
-            G[s] = Phi.T @ (J - J.T) @ Phi
+        G = _dense_gamma_at(B, point)
+        Phi = np.linalg.inv(np.array(B.Psi.xreplace(point).evalf(), dtype=float))
         u = np.array([0.0] * m + [point[v] for v in B.u_free])
         mu = np.array([point[v] for v in B.mu])
         p = u.copy()  # ∂C/∂u^J = u^J for C = ½(u_{n−1}² + u_n²); C does not depend on q

@@ -159,6 +159,25 @@ def _angle_form(arg: sp.Expr) -> dict | None:
     return out
 
 
+def _angle_forms(trig) -> tuple[dict, list, dict] | None:
+    """For sines and cosines of linear angles: ({f: angle form}, the angles, {angle: denominator lcm}).
+
+    None if some function is not a sine or cosine, or its argument not a rational linear form.
+    """
+    if any(not isinstance(f, (sp.sin, sp.cos)) for f in trig):
+        return None
+    forms = {}
+    for f in trig:
+        lin = _angle_form(f.args[0])
+        if lin is None:
+            return None
+        forms[f] = lin
+    angles = sorted(set().union(*forms.values()) if forms else set(), key=str)
+    scale = {x: functools.reduce(sp.ilcm, [int(lin[x].q) for lin in forms.values() if x in lin], 1)
+             for x in angles}
+    return forms, angles, scale
+
+
 def _exponential_form(c: sp.Expr):
     """c with every sine and cosine written through z_x = exp(i x / d_x): (expression, {z: (x, d)}).
 
@@ -168,18 +187,10 @@ def _exponential_form(c: sp.Expr):
     so an expression is identically zero iff its exponential form is (as a rational
     function).  None if some trigonometric function is not a sine or cosine of such an angle.
     """
-    trig = c.atoms(*_TRIG)
-    if any(not isinstance(f, (sp.sin, sp.cos)) for f in trig):
+    found = _angle_forms(c.atoms(*_TRIG))
+    if found is None:
         return None
-    forms = {}
-    for f in trig:
-        lin = _angle_form(f.args[0])
-        if lin is None:
-            return None
-        forms[f] = lin
-    symbols = sorted(set().union(*forms.values()) if forms else set(), key=str)
-    scale = {x: functools.reduce(sp.ilcm, [int(lin[x].q) for lin in forms.values() if x in lin], 1)
-             for x in symbols}
+    forms, symbols, scale = found
     z = {x: sp.Dummy(f"z_{x}") for x in symbols}
     mapping = {}
     for f, lin in forms.items():
@@ -264,16 +275,10 @@ def _fourier_rational(c: sp.Expr) -> sp.Expr | None:
     expansion with i).  None if c is not such a polynomial (the general path applies).
     """
     trig = c.atoms(*_TRIG)
-    if not trig or any(not isinstance(f, (sp.sin, sp.cos)) for f in trig):
+    found = _angle_forms(trig) if trig else None
+    if found is None:
         return None
-    forms = {}
-    for f in trig:
-        lin = _angle_form(f.args[0])
-        if lin is None:
-            return None
-        forms[f] = lin
-    angles = sorted(set().union(*forms.values()), key=str)
-    scale = {x: functools.reduce(sp.ilcm, [int(lin[x].q) for lin in forms.values() if x in lin], 1) for x in angles}
+    forms, angles, scale = found
     atoms = sorted(trig, key=sp.default_sort_key)
     others = sorted(c.free_symbols - set().union(*[f.free_symbols for f in atoms]), key=str)
     try:

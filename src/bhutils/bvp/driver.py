@@ -138,8 +138,7 @@ def _cross_check_with_direct(tp, sol, opts) -> Solution:
     If the direct method finds a cheaper motion, Newton is restarted from it; the cheaper
     verified extremal is returned, and if there is none the suspect one is refused.
     """
-    end = dict(sol.representative["end"]) if sol.representative else dict(tp.end)
-    tp_end = TwoPoint.build(tp.cp, tp.T, tp.start, end) if sol.representative else tp
+    tp_end = TwoPoint.build(tp.cp, tp.T, tp.start, sol.representative["end"]) if sol.representative else tp
     try:
         ref = verification.direct_cross_check(tp_end)
     except Exception as exc:  # noqa: BLE001 - the check is extra; its failure is recorded, not fatal

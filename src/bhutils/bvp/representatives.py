@@ -103,16 +103,11 @@ def _same(a: dict, b: dict, periods: dict) -> bool:
 
 def _coarse_cost(tp, end, opts):
     """One coarse collocation start to ``end``: the NLP's cost, or None."""
-    from .. import direct
-    from .seeding import _direct_endpoints
+    from .seeding import collocate
 
     try:
-        prob = direct.direct_problem(tp.system)
-        tp_e = replace(tp, end=end)
-        sols = direct.collocation_starts(prob, tp.T, _direct_endpoints(tp, prob, tp.start),
-                                         _direct_endpoints(tp_e, prob, end), parameters=tp.cp.parameters,
-                                         intervals=opts.collocation_intervals, tol=opts.collocation_tol, starts=1,
-                                         seed=opts.seed)
+        sols = collocate(replace(tp, end=end), intervals=opts.collocation_intervals, tol=opts.collocation_tol,
+                         seed=opts.seed)
     except Exception:  # noqa: BLE001 - a candidate that cannot be transcribed is simply solved in full
         return None
     return sols[0].attempt_cost if sols and sols[0] is not None else None

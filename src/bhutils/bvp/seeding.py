@@ -286,9 +286,7 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
     except (BHError, TypeError, ValueError) as exc:
         return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
     try:
-        start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
-        starts = direct.collocation_starts(prob, tp.T, start, end, parameters=tp.cp.parameters,
-                                           intervals=intervals, tol=tol, starts=count, seed=seed)
+        starts = collocate(tp, prob=prob, intervals=intervals, tol=tol, starts=count, seed=seed)
     except (BHError, TypeError, ValueError) as exc:
         return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
     grid = np.linspace(0.0, tp.T, 8 * max(intervals, 8) + 1)
@@ -303,9 +301,7 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
             continue
 
         def refine(i=i, dsol=dsol):
-            fine = direct.collocation_starts(prob, tp.T, start, end, parameters=tp.cp.parameters,
-                                             intervals=4 * intervals, tol=min(tol, 1e-8), starts=1, seed=seed,
-                                             guess=dsol)[0]
+            fine = collocate(tp, prob=prob, intervals=4 * intervals, tol=min(tol, 1e-8), seed=seed, guess=dsol)[0]
             if fine is None:
                 return None
             g2 = np.linspace(0.0, tp.T, 8 * 4 * intervals + 1)
@@ -318,6 +314,21 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
     note = (f"collocation seeds (LG3, {intervals} intervals, IPOPT tol {tol:g}, {count} start(s), "
             f"{sum(s is not None for s in seeds)} converged)")
     return seeds, note
+
+
+def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0, guess=None, prob=None) -> list:
+    """LG3 collocations of the original problem behind ``tp`` (``bhutils.direct.collocation_starts``).
+
+    One lightweight Solution per start, None where IPOPT failed.  The one way the indirect
+    solver calls the direct method: seeds, the representatives' coarse costs and the
+    cross-check of suspect extremals.
+    """
+    from .. import direct
+
+    prob = prob if prob is not None else direct.direct_problem(tp.system)
+    start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
+    return direct.collocation_starts(prob, tp.T, start, end, parameters=tp.cp.parameters, intervals=intervals,
+                                     tol=tol, starts=starts, seed=seed, guess=guess)
 
 
 def _direct_endpoints(tp, prob, values: dict) -> dict:

@@ -268,11 +268,7 @@ def suspect(solution) -> bool:
 def direct_cross_check(tp, intervals: int = 32, tol: float = 1e-10):
     """The original problem solved by a fine direct collocation from its default guess (a second,
     independent method): the lightweight Solution, or None if it failed."""
-    from .. import direct
-    from .seeding import _direct_endpoints
+    from .seeding import collocate
 
-    prob = direct.direct_problem(tp.system)
-    sols = direct.collocation_starts(prob, tp.T, _direct_endpoints(tp, prob, tp.start),
-                                     _direct_endpoints(tp, prob, tp.end), parameters=tp.cp.parameters,
-                                     intervals=intervals, tol=tol, starts=1)
+    sols = collocate(tp, intervals=intervals, tol=tol)
     return sols[0] if sols and sols[0] is not None else None
