@@ -103,7 +103,9 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
         second = _solve_configuration(tp, guess, wider)
         record = {"starts": wider.starts, "cost_before": sol.cost, "cost_after": second.cost,
                   "converged": second.converged}
-        if second.converged and second.cost <= sol.cost * (1 + 1e-9) + 1e-12:
+        # Only a cheaper extremal replaces it: the same one reached again by more seeds is still
+        # not shown to be the minimum, and keeps its flag.
+        if second.converged and second.cost < sol.cost * (1 - 1e-9):
             sol = second
         sol.info["widened"] = record
     if opts.method == "indirect" and verification.suspect(sol):
