@@ -5,7 +5,13 @@ ranges in :data:`SYSTEMS`).  For each, the default ``bhutils.solve(S, T,
 start, end)`` is compared with the best of a 12-start direct multistart
 (LG3 collocation, ``bhutils.direct.solve_direct`` with ``starts=12``), whose
 best start is then refined by doubling the grid until its cost settles to
-1e-10 (``direct_converged_cost``).  For a system that declares its angles the
+1e-10 (``direct_converged_cost``).  Every direct solve keeps the motion
+inside the chart (``chart=True``: det Ψ keeps the start's sign, with a margin
+of 1 % of its end value): a collocation may otherwise cross det Ψ = 0 between
+its points (the falling disc "through flat"), which the dynamics q̇ = Φ u do
+not allow.  A reference pressed against that margin is counted in the column
+"reference at det Ψ = 0": the infimum inside the chart is then not attained,
+and the default must say so (flag ``cheaper-at-singularity``).  For a system that declares its angles the
 default solves the configuration (it searches the end point's representatives);
 the reference is then the better of the direct multistarts to the literal end
 point and to the representative the default returned.  A draw is a *hit* when the default cost
@@ -71,16 +77,19 @@ def system_of(E):
 
 
 def reference(S, E, end):
-    """Best of a 12-start LG3 multistart on 16 intervals, refined until the cost settles to 1e-10."""
+    """(cost, at the chart's edge): the best of a 12-start LG3 multistart on 16 intervals kept inside
+    the chart, refined until the cost settles to 1e-10; None if no start converged."""
     from bhutils.direct import direct_converged_cost, solve_direct
 
     best = solve_direct(S, E.T, E.start, end, parameters=E.values or None, intervals=16, starts=12, seed=1,
-                        raise_on_failure=False)
+                        raise_on_failure=False, chart=True)
     if not best.solver_success:
         return None
     fine = direct_converged_cost(S, E.T, E.start, end, parameters=E.values or None, rel_tol=1e-10, intervals=32,
-                                 guess=best, raise_on_failure=False)
-    return fine.attempt_cost if fine.solver_success else best.attempt_cost
+                                 guess=best, raise_on_failure=False, chart=True)
+    sol = fine if fine.solver_success else best
+    slack = sol.info.get("chart_slack")
+    return sol.attempt_cost, slack is not None and slack < 2.0
 
 
 def run(names, draws: int, seed: int = 2026):
@@ -94,7 +103,7 @@ def run(names, draws: int, seed: int = 2026):
         S = system_of(E)
         solve(S, E.T, E.start, E.end, parameters=E.values or None, raise_on_failure=False)  # compile once
         rng = np.random.default_rng([seed, sum(map(ord, name))])
-        counts = {"hit": 0, "miss": 0, "better": 0, "failure": 0, "no reference": 0}
+        counts = {"hit": 0, "miss": 0, "better": 0, "failure": 0, "no reference": 0, "edge": 0}
         flagged_misses = 0
         times = []
         for d in range(draws):
@@ -115,9 +124,10 @@ def run(names, draws: int, seed: int = 2026):
             if rep and not rep["is_literal"]:
                 ends.append({**end, **rep["end"]})
             refs = [r for r in (reference(S, E, e) for e in ends) if r is not None]
-            ref = min(refs) if refs else None
+            ref, edge = min(refs) if refs else (None, False)
+            counts["edge"] += bool(edge)
             rec = {"system": name, "draw": d, "end": {str(k): v for k, v in end.items()}, "reference": ref,
-                   "representatives_checked": len(ends)}
+                   "reference_at_edge": bool(edge), "representatives_checked": len(ends)}
             if sol is None or not sol.converged:
                 verdict = "failure"
                 rec["reason"] = err if sol is None else sol.reason
@@ -143,19 +153,20 @@ def run(names, draws: int, seed: int = 2026):
 def markdown(rows) -> str:
     lines = ["### Robustness: the default `solve` against a 12-start fine direct multistart, random end points", "",
              "| system | draws | hits | better than direct | misses (flagged) | failures | no reference | "
-             "success rate | median time (s) |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "reference at det Ψ = 0 | success rate | median time (s) |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     tot = {"draws": 0, "ok": 0}
     for name, draws, c, flagged, rate, med in rows:
         lines.append(f"| {name} | {draws} | {c['hit']} | {c['better']} | {c['miss']} ({flagged}) | {c['failure']} | "
-                     f"{c['no reference']} | {100 * rate:.0f} % | {med:.3f} |")
+                     f"{c['no reference']} | {c['edge']} | {100 * rate:.0f} % | {med:.3f} |")
         tot["draws"] += draws
         tot["ok"] += c["hit"] + c["better"]
     if tot["draws"]:
-        lines.append(f"| **all** | {tot['draws']} | | | | | | {100 * tot['ok'] / tot['draws']:.1f} % | |")
+        lines.append(f"| **all** | {tot['draws']} | | | | | | | {100 * tot['ok'] / tot['draws']:.1f} % | |")
     lines += ["", "A hit: equal to the reference to 1e-6 relative; better: lower than the reference by more "
               "(the direct multistart missed the minimum); a miss: higher (flagged: the Solution carried a flag); "
-              "a failure: no verified extremal.", "", machine()]
+              "a failure: no verified extremal.  Reference at det Ψ = 0: the best direct motion inside the chart "
+              "presses against its edge (see the module docstring).", "", machine()]
     return "\n".join(lines)
 
 

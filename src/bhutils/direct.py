@@ -100,6 +100,7 @@ class DirectProblem:
     lagrangian: Any = None
     defaults: Mapping = field(default_factory=dict)
     _build: Callable | None = None
+    fixed_values: Mapping = field(default_factory=dict)
 
     @property
     def n_states(self) -> int:
@@ -112,6 +113,26 @@ class DirectProblem:
     def casadi_functions(self, values: Mapping):
         """CasADi functions f(x, w) and L(x, w) with the parameters fixed to ``values``."""
         return self._build(self, values)
+
+    def chart_function(self, values: Mapping):
+        """det Ψ(q) as a CasADi function of the NLP states, or None (no basis, or det Ψ constant).
+
+        Used by ``chart=True``: the motion is kept where det Ψ has its start's sign, the
+        domain of the coordinates (Φ = Ψ⁻¹ and the necessary conditions exist only there).
+        """
+        import casadi as ca
+
+        if self.basis is None:
+            return None
+        numbers = {k: float(v) for k, v in {**self.fixed_values, **values}.items()}
+        det = sp.sympify(self.basis.det_Psi).subs(numbers)
+        q = list(self.basis.q)
+        if not det.free_symbols or not det.free_symbols <= set(q) or not set(q) <= set(self.states):
+            return None
+        fq = to_casadi([det], [q], "chart")
+        x = ca.SX.sym("x", self.n_states)
+        pos = [list(self.states).index(c) for c in q]
+        return ca.Function("chart", [x], [fq(ca.vertcat(*[x[i] for i in pos]))])
 
 
 def _symbols_by_name(group) -> dict:
@@ -269,7 +290,8 @@ def _with_fixed_values(prob: DirectProblem, fixed: Mapping) -> DirectProblem:
     def build_fixed(self, values):
         return build(prob, {**fixed, **values})
 
-    return replace(prob, parameters=rest, cost=sp.sympify(prob.cost).subs(fixed), _build=build_fixed)
+    return replace(prob, parameters=rest, cost=sp.sympify(prob.cost).subs(fixed), _build=build_fixed,
+                   fixed_values={**prob.fixed_values, **fixed})
 
 
 _CACHE_LOCK = __import__("threading").Lock()
@@ -448,12 +470,14 @@ def _parameter_values(prob: DirectProblem, given) -> dict:
 
 #: IPOPT return statuses that mean the user interrupted the solve (Ctrl-C).
 _INTERRUPTED = ("User_Requested_Stop", "NonIpopt_Exception_Thrown")
+#: chart=True keeps |det Ψ| above this fraction of its larger end value, on the start's side.
+CHART_MARGIN = 1e-2
 
 
 class _Transcription:
     """The NLP for one problem, horizon and grid; solvable from several guesses."""
 
-    def __init__(self, prob, values, T, x0, xT, N, degree, tol, max_iter, bounds, ipopt_options):
+    def __init__(self, prob, values, T, x0, xT, N, degree, tol, max_iter, bounds, ipopt_options, chart=False):
         import threading
 
         import casadi as ca
@@ -488,6 +512,11 @@ class _Transcription:
         J = h * ca.mtimes(Lv, ca.DM(np.tile(B, N)))
         g = ca.vertcat(ca.vec(colloc), ca.vec(cont))
         self.ng_colloc = nx * K
+        self.ng_eq = g.shape[0]
+        # chart=True: det Ψ at every LG point keeps the start's sign, with a margin (bounds in set_endpoints).
+        self.chart = prob.chart_function(values) if chart else None
+        if self.chart is not None:
+            g = ca.vertcat(g, ca.vec(self.chart.map(K)(Xc)))
         opts = {
             "print_time": False,
             "expand": True,
@@ -501,6 +530,7 @@ class _Transcription:
             opts[key if "." in key else f"ipopt.{key}"] = val
         self.solver = ca.nlpsol("direct", "ipopt", {"x": V, "f": J, "g": g}, opts)
         self.ng = g.shape[0]
+        self.lbg, self.ubg = np.zeros(self.ng), np.zeros(self.ng)
         # bounds
         lo_x = np.full(nx, -np.inf)
         hi_x = np.full(nx, np.inf)
@@ -536,6 +566,23 @@ class _Transcription:
         nx, N = self.nx, self.N
         self.lbx[:nx] = self.ubx[:nx] = self.x0
         self.lbx[nx * N : nx * (N + 1)] = self.ubx[nx * N : nx * (N + 1)] = self.xT
+        if self.chart is not None:
+            d0, d1 = (float(self.chart(v)) for v in (self.x0, self.xT))
+            margin = CHART_MARGIN * max(abs(d0), abs(d1))
+            lo, hi = (margin, np.inf) if d0 > 0 else ((-np.inf, -margin) if d0 < 0 else (-np.inf, np.inf))
+            self.lbg[self.ng_eq:], self.ubg[self.ng_eq:] = lo, hi
+            self.chart_bounds = (lo, hi, margin)
+
+    def chart_slack(self, V) -> float | None:
+        """min over the LG points of |det Ψ| / margin on the start's side (1 = on the bound), or None."""
+        if self.chart is None or not np.isfinite(self.chart_bounds[2]) or self.chart_bounds[2] <= 0:
+            return None
+        nXb, nXc, _ = self.sizes
+        Xc = np.asarray(V)[nXb : nXb + nXc].reshape(-1, self.nx).T
+        d = np.array(self.chart.map(Xc.shape[1])(Xc)).ravel()
+        lo, hi, margin = self.chart_bounds
+        side = d if np.isfinite(lo) else -d
+        return float(np.min(side) / margin)
 
     # guesses --------------------------------------------------------------
     def guess_from(self, guess):
@@ -582,7 +629,7 @@ class _Transcription:
         t0 = time.perf_counter()
         with self.lock:
             res = self.solver(x0=v0, lbx=self.lbx if lbx is None else lbx, ubx=self.ubx if ubx is None else ubx,
-                              lbg=0.0, ubg=0.0)
+                              lbg=self.lbg, ubg=self.ubg)
             st = dict(self.solver.stats())
         elapsed = time.perf_counter() - t0
         if st.get("return_status") in _INTERRUPTED or st.get("unified_return_status") == "SOLVER_RET_USER_INTERRUPT":
@@ -793,6 +840,7 @@ def solve_direct(
     details: bool = True,
     progress: Callable | None = None,
     verify_tol: float = 1e-3,
+    chart: bool = False,
 ) -> "Solution":
     """Solve the original optimal-control problem by LG direct collocation and IPOPT.
 
@@ -848,6 +896,15 @@ def solve_direct(
         order of its grid (LG3 on 12 intervals reproduces the paper's examples to
         10⁻⁶–3·10⁻⁴), so the default 1e-3 accepts the usual grids; pass a smaller
         value with a fine grid to certify more.
+    chart : bool
+        Keep the motion where det Ψ(q) has the sign it has at the start, with
+        |det Ψ| at every LG point at least :data:`CHART_MARGIN` times its larger
+        end value: the domain of the coordinates, where Φ = Ψ⁻¹ exists (for the
+        falling disc, the disc never lies flat).  Without it a motion may cross
+        det Ψ = 0 between the collocation points, which the dynamics q̇ = Φ u
+        do not allow.  ``info["chart_slack"]`` is the smallest |det Ψ| along the
+        motion in units of that margin (1: pressed against it).  Ignored when
+        det Ψ is constant.
 
     Returns
     -------
@@ -878,7 +935,7 @@ def solve_direct(
         raise ValueError(f"starts must be a positive int; got {starts!r}")
     prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, cost, lagrangian, kind)
     t_build = time.perf_counter()
-    tr = _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, bounds, ipopt_options)
+    tr = _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, bounds, ipopt_options, chart)
     build_time = time.perf_counter() - t_build
     with tr.lock:
         tr.set_endpoints(x0, xT)
@@ -897,6 +954,7 @@ def _collect(tr, attempts, problem, start, end, details, starts, build_time, rai
     extra = {"start_costs": costs, "best_start": best, "starts": starts, "build_time": build_time,
              "total_time": build_time + sum(a[2] for a in attempts)}
     res, st, el = attempts[best]
+    extra["chart_slack"] = tr.chart_slack(np.array(res["x"]).ravel())
     sol = tr.package(res, st, el, extra, start, end, system, details, verify_tol)
     order = sorted(ok, key=lambda i: costs[i])
     extremals = []
@@ -918,16 +976,18 @@ def _collect(tr, attempts, problem, start, end, details, starts, build_time, rai
     return sol
 
 
-def _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, bounds, ipopt_options):
+def _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, bounds, ipopt_options,
+                  chart=False):
     """The cached NLP of (problem, parameter values, T, grid, options), its end points set to (x0, xT)."""
     key = (tuple(sorted((symbol_name(k), v) for k, v in values.items())), Tf, int(intervals), int(degree),
            float(tol), int(max_iter), repr(sorted((str(k), tuple(v)) for k, v in dict(bounds or {}).items())),
-           repr(sorted(dict(ipopt_options or {}).items())))
+           repr(sorted(dict(ipopt_options or {}).items())), bool(chart))
     with _CACHE_LOCK:
         cache = _NLP_CACHE.setdefault(prob, {})
         tr = cache.get(key)
         if tr is None:
-            tr = _Transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, bounds, ipopt_options)
+            tr = _Transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, bounds, ipopt_options,
+                                chart)
             if len(cache) >= 8:
                 cache.pop(next(iter(cache)))
             cache[key] = tr
@@ -956,15 +1016,18 @@ def _run_starts(tr, starts: int, guess, seed: int, perturbation: float, progress
 
 
 def collocation_starts(problem, T, start, end, *, parameters=None, intervals: int = 3, tol: float = 1e-2,
-                       starts: int = 1, seed: int = 0, guess=None, degree: int = 3, max_iter: int = 3000) -> list:
+                       starts: int = 1, seed: int = 0, guess=None, degree: int = 3, max_iter: int = 3000,
+                       chart: bool = False) -> list:
     """One lightweight Solution per start of a collocation multistart (None where IPOPT failed).
 
     The seeding stage of the indirect solver uses this: it wants every start's
     local minimum, not only the distinct ones.  The Solutions carry states,
     ``sol`` and ``attempt_cost`` (the NLP's cost) only; they are not verified.
+    With ``chart=True`` (see :func:`solve_direct`) ``info["chart_slack"]`` is the
+    smallest |det Ψ| along the motion in units of the margin (≈ 1: pressed against it).
     """
     prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, None, None, None)
-    tr = _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, None, None)
+    tr = _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, None, None, chart)
     out = []
     with tr.lock:
         tr.set_endpoints(x0, xT)
@@ -974,6 +1037,7 @@ def collocation_starts(problem, T, start, end, *, parameters=None, intervals: in
                 continue
             sol = tr.package(res, st, el, {}, start, end, None, details=False)
             sol.attempt_cost = float(res["f"])
+            sol.info["chart_slack"] = tr.chart_slack(np.array(res["x"]).ravel())
             out.append(sol)
     return out
 

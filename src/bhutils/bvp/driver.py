@@ -95,12 +95,13 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
     opts = SolveOptions.from_call(options, method=method, starts=starts, **kwargs)
     cp = compile(problem, parameters)
     tp = TwoPoint.build(cp, T, start, end)
-    sol = _solve_configuration(tp, guess, opts)
+    memo: dict = {}
+    sol = _solve_configuration(tp, guess, opts, memo)
     if _should_widen(sol, guess, opts):
         # Only one seed reached the extremal: before returning it, ask twice as many seeds (the first
         # ones are the same seeds, so the result cannot get costlier).  This catches most misses.
         wider = replace(opts, starts=2 * DEFAULT_STARTS)
-        second = _solve_configuration(tp, guess, wider)
+        second = _solve_configuration(tp, guess, wider, memo)
         record = {"starts": wider.starts, "cost_before": sol.cost, "cost_after": second.cost,
                   "converged": second.converged}
         # Only a cheaper extremal replaces it: the same one reached again by more seeds is still
@@ -114,24 +115,26 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
     sol.info["options"] = opts.given()
     if not sol.converged and opts.raise_on_failure:
         raise ConvergenceError(f"the two-point problem was not solved: {sol.reason}", solution=sol)
-    serious = [f for f in sol.flags if f in ("costlier-than-seed", "possibly-abnormal")]
+    serious = [f for f in sol.flags if f in ("costlier-than-seed", "possibly-abnormal", "cheaper-seed-unresolved",
+                                             "cheaper-at-singularity")]
     if sol.converged and serious:
         warnings.warn("; ".join(f"{f}: {FLAGS[f]}" for f in serious), SolutionWarning, stacklevel=2)
     return sol
 
 
-def _solve_configuration(tp, guess, opts) -> Solution:
+def _solve_configuration(tp, guess, opts, memo=None) -> Solution:
     """The literal end point, or every chart representative of it that can matter."""
     ends = representatives.candidates(tp, opts)
     if len(ends) == 1:
-        return _solve_point(tp, guess, opts)
-    return representatives.search(tp, ends, lambda tp_: _solve_point(tp_, guess, opts), opts)
+        return _solve_point(tp, guess, opts, memo)
+    return representatives.search(tp, ends, lambda tp_: _solve_point(tp_, guess, opts, memo), opts)
 
 
 def _should_widen(sol, guess, opts) -> bool:
-    """The default search (no guess, ``starts`` not given) found an extremal no second seed confirms."""
+    """The default search (no guess, ``starts`` not given) found an extremal that no second seed confirms,
+    or that a cheaper interior seed leaves in doubt."""
     return (sol.converged and guess is None and opts.starts is None and opts.method == "indirect"
-            and "not-confirmed-minimum" in sol.flags)
+            and bool({"not-confirmed-minimum", "cheaper-seed-unresolved"} & set(sol.flags)))
 
 
 def _cross_check_with_direct(tp, sol, opts) -> Solution:
@@ -166,15 +169,18 @@ def _cross_check_with_direct(tp, sol, opts) -> Solution:
     return finalize(sol, sol.checks + [check], solver_message=sol.reason)
 
 
-def _solve_point(tp, guess, opts) -> Solution:
-    """One two-point problem (one end point), by the chosen method; never raises for a failed solve."""
+def _solve_point(tp, guess, opts, memo=None) -> Solution:
+    """One two-point problem (one end point), by the chosen method; never raises for a failed solve.
+
+    ``memo`` carries the attempts of earlier searches of the same call, which repeat seeds.
+    """
     precheck(tp)
     if opts.method == "direct":
         return _solve_direct(tp, guess, opts)
     if opts.method == "solve_bvp":
         return solve_scipy(tp, guess, opts)
     seeds, note = plan(tp, guess, opts)
-    search = Search(tp, opts)
+    search = Search(tp, opts, memo)
     r = nonholonomic_rank(tp)
     if r is not None and r < tp.system.basis.n and guess is None and opts.seeding == "collocation" and \
             not any(s.kind == "collocation" for s, _ in seeds):

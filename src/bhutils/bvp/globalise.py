@@ -57,6 +57,8 @@ class Attempt:
     factor: object = None
     escalations: list = field(default_factory=list)
     verification: dict | None = None
+    origin: object = None  # the search's seed this attempt escalated from (None: ``seed`` itself)
+    edge: bool = False  # that seed, or its finer collocation, pressed against det Ψ = 0
 
     def __repr__(self):
         label = self.seed.label if hasattr(self.seed, "label") else type(self.seed).__name__

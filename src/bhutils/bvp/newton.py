@@ -96,20 +96,36 @@ def assemble_jacobian(Jseg, n, M, S, E, D0=None):
     return J
 
 
+def _sparse_lu(A):
+    """SuperLU of A (partial pivoting), or None when A is singular."""
+    from scipy.sparse import csc_matrix
+    from scipy.sparse.linalg import splu
+
+    try:
+        with np.errstate(all="ignore"):
+            return splu(csc_matrix(A))
+    except RuntimeError:  # "Factor is exactly singular"
+        return None
+
+
 def _full_step(J, r, V):
-    """LU if J is safely invertible, else a rank-revealing least-squares step: (δ, rank, unexplained)."""
+    """LU if J is safely invertible, else a rank-revealing least-squares step: (δ, rank, unexplained).
+
+    J is block bidiagonal with the start and end rows as borders (a band about 3n wide), so
+    its sparse LU costs O(M n³) where a dense one costs O((M n)³): at 128 segments of a
+    10-state system, milliseconds instead of a tenth of a second per step.
+    """
     from scipy.linalg import lstsq
 
     rn = float(np.linalg.norm(r))
-    try:
+    lu = _sparse_lu(J)
+    if lu is not None:
         with np.errstate(all="ignore"):
-            delta = np.linalg.solve(J, -r)
+            delta = lu.solve(-r)
         if np.all(np.isfinite(delta)):
             lin = float(np.linalg.norm(J @ delta + r))
             if lin <= 1e-10 * rn and np.max(np.abs(delta)) <= 1e6 * (1.0 + np.max(np.abs(V))):
                 return delta, J.shape[1], lin / rn
-    except np.linalg.LinAlgError:
-        pass
     delta, _, rank, _ = lstsq(J, -r, cond=RCOND, lapack_driver="gelsy", check_finite=False)
     return delta, rank, float(np.linalg.norm(J @ delta + r)) / rn
 
@@ -377,16 +393,20 @@ def _newton_loop(V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n
                 return out
         if not accepted:
             # Levenberg–Marquardt fallback on the same linearisation.
+            from scipy.sparse import csc_matrix, diags
+
             if J is None:
                 J = assemble_jacobian(Jseg, n, M, S, E, D0)
-            JtJ = J.T @ J
-            g = J.T @ r
-            d = np.maximum(np.diag(JtJ), 1e-12)
+            Js = csc_matrix(J)
+            JtJ = (Js.T @ Js).tocsc()  # banded, like J
+            g = Js.T @ r
+            d = np.maximum(JtJ.diagonal(), 1e-12)
             lam = 1e-3
             for _ in range(6):
-                try:
-                    dl = np.linalg.solve(JtJ + lam * np.diag(d), -g)
-                except np.linalg.LinAlgError:
+                lu = _sparse_lu(JtJ + lam * diags(d))
+                with np.errstate(all="ignore"):
+                    dl = lu.solve(-g) if lu is not None else None
+                if dl is None or not np.all(np.isfinite(dl)):
                     lam *= 10
                     continue
                 Vt = V + dl.reshape(n, M, order="F")

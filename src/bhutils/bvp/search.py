@@ -6,23 +6,36 @@
    their own cost estimate (collocation seeds, cheapest first; the others in
    index order) through the globalisation (:func:`.globalise.refine`).  A seed
    whose Newton run fails escalates: its own finer version (a 4× finer
-   collocation), then the random seed of the same index with endpoint
-   continuation.  A seed that reproduces an earlier collocation minimum is not
+   collocation), and, after every seed has run, the random seed of the same
+   index with endpoint continuation (the slow step, spent only when no
+   extremal is known or the failed seed was cheaper than the best one).  A seed that reproduces an earlier collocation minimum is not
    refined again, and a collocation seed whose cost exceeds the best extremal
    found so far by more than the collocation's observed error (at least 10 %)
    is recorded but not refined: a local minimum of the coarse NLP that much
-   costlier cannot hold the cheapest extremal.
+   costlier cannot hold the cheapest extremal.  A collocation minimum pressed
+   against det Ψ = 0 (the chart's edge, where the necessary conditions break
+   down) comes after every interior seed and is refined only if no extremal
+   has been found yet: Newton cannot converge to a motion on that edge.
 2. **Verify** (:meth:`Search.result`).  Converged attempts are verified
    cheapest first (:mod:`.verification`), a failure escalating to twice the
    segments and steps; the first that passes is the result.  The costlier
    extremals are listed in ``Solution.extremals`` without a verification of
    their own (``"verified": False``).
+3. **Judge what the seeds say about it** (flags, never silence):
+   ``"not-confirmed-minimum"`` when no second seed reached it,
+   ``"cheaper-seed-unresolved"`` when an interior collocation minimum clearly
+   cheaper than it led to no extremal, ``"cheaper-at-singularity"`` when a
+   collocation minimum on the chart's edge is cheaper (the infimum may not be
+   attained inside the chart), ``"costlier-than-seed"`` when it is clearly
+   costlier than its own seed.
 
 Adding seeds can only add converged attempts, and the cheapest verified one is
 returned, so ``starts=k+1`` never returns a costlier extremal than ``starts=k``.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -65,23 +78,35 @@ def plan(tp, guess, opts) -> tuple[list, str]:
         out.append((s, False) if s is not None else
                    (seeding.random_seed(tp, i, seed=opts.seed, amplitude=opts.amplitude), True))
     # Cheapest collocation minimum first: it usually holds the answer, and it sets the bar for the others.
-    out.sort(key=lambda sc: (sc[0].cost is None, sc[0].cost if sc[0].cost is not None else 0.0, sc[0].index))
+    # Seeds on the chart's edge (det Ψ = 0) last: Newton cannot converge to a motion there.
+    out.sort(key=lambda sc: (sc[0].boundary, sc[0].cost is None, sc[0].cost if sc[0].cost is not None else 0.0,
+                             sc[0].index))
     return out, note
 
 
 class Search:
     """The attempts and verified extremals of one two-point problem ``tp`` under ``opts``."""
 
-    def __init__(self, tp, opts):
+    def __init__(self, tp, opts, memo: dict | None = None):
         self.tp, self.opts = tp, opts
+        # Attempts of earlier searches of the same call (the default's widening repeats its first seeds).
+        self._memo = memo if memo is not None else {}
         self.attempts: list[Attempt] = []
         self.singular = 0
         self._margin = SKIP_MARGIN
+        self._rngs: dict = {}
 
     # ------------------------------------------------------------------ stage 1: seeds → extremals
     def refine_all(self, seeds) -> None:
-        for seed, use_continuation in seeds:
-            self.run(seed, use_continuation)
+        """Every seed, then the random-continuation fallback of those that failed and still matter.
+
+        The fallback is the slow escalation; it runs after all seeds so that it is spent only
+        where it can change the answer: when no extremal is known yet, or for a failed seed
+        cheaper than the best extremal whose finer collocation did not press against det Ψ = 0.
+        """
+        pending = [i for i in (self.run(seed, c) for seed, c in seeds) if i is not None]
+        for i in pending:
+            self._escalate(i)
 
     def give_up(self, seed, reason: str) -> None:
         """Record a seed as failed without refining it (the problem is known to be unsolvable)."""
@@ -89,23 +114,36 @@ class Search:
         self.attempts.append(Attempt(seed=seed, V=seed.nodes(self.tp, M), M=M, K=self.opts.steps, ok=False,
                                      reason=reason, strategy="not refined"))
 
-    def run(self, seed, use_continuation: bool) -> None:
-        """Take one seed through refinement and its escalations; record the attempt."""
+    def run(self, seed, use_continuation: bool) -> int | None:
+        """Take one seed through refinement and its finer version; record the attempt.
+
+        Returns the attempt's index when it failed and has a random-continuation fallback left.
+        """
         tp, opts = self.tp, self.opts
         twin = self._twin(seed)
         if twin is not None:
             self.attempts.append(Attempt(seed=seed, V=twin.V, M=twin.M, K=twin.K, ok=False, cost=twin.cost,
                                          reason="", strategy=f"same collocation minimum as {twin.seed.label}"))
             self._report(None, "same collocation minimum as an earlier seed")
-            return
+            return None
         best = self._best_cost()
+        if seed.boundary and best is not None:
+            self.attempts.append(Attempt(seed=seed, V=np.zeros((tp.n, 1)), M=0, K=0, ok=False,
+                                         strategy=f"not refined: its collocation minimum ({seed.cost:.6g}) presses "
+                                                  "against det Ψ = 0, where the necessary conditions break down"))
+            self._report(None, "not refined (collocation minimum at det Ψ = 0)")
+            return None
         if seed.kind == "collocation" and seed.cost is not None and best is not None and \
                 seed.cost > best * (1 + self._margin) + 1e-12:
             self.attempts.append(Attempt(seed=seed, V=np.zeros((tp.n, 1)), M=0, K=0, ok=False,
                                          strategy=f"not refined: its collocation cost {seed.cost:.6g} exceeds the best "
                                                   f"extremal {best:.6g} by more than {100 * self._margin:.0f} %"))
             self._report(None, "not refined (costlier collocation minimum)")
-            return
+            return None
+        key = self._key(seed, use_continuation)
+        if key in self._memo:
+            att, rng = self._memo[key]
+            return self._record(replace(att, escalations=list(att.escalations)), seed, rng)
         rng = np.random.default_rng([opts.seed, 101, seed.index])
         att = self._refine(seed, use_continuation, rng)
         if att.singular:
@@ -120,27 +158,56 @@ class Search:
             again = seeding.perturbed(tp, seed, retry, amplitude=opts.amplitude, base=opts.seed)
             att = self._refine(again, use_continuation, rng, att)
             att.strategy = "perturbed seed after a singular start; " + att.strategy
-        for make, continuation in self._fallbacks(seed):
-            if att.ok:
-                break
-            other = make()
-            if other is not None:
-                att = self._refine(other, continuation, rng, att)
+        edge = seed.boundary
+        if not att.ok and seed.refine is not None:
+            finer = seed.refine()
+            if finer is not None:
+                edge = edge or finer.boundary
+                att = self._refine(finer, False, rng, att)
+        att.origin, att.edge = seed, edge
+        self._memo[key] = (replace(att, escalations=list(att.escalations)), rng)  # before verification acts on it
+        return self._record(att, seed, rng)
+
+    def _record(self, att, seed, rng) -> int | None:
         if att.ok and seed.kind == "collocation" and seed.cost is not None and att.seed is seed:
             # The coarse collocation's observed error widens the skip margin for the other seeds.
             self._margin = max(self._margin, 3 * abs(att.cost - seed.cost) / max(abs(att.cost), 1e-300))
         self.attempts.append(att)
         self._report(att.cost if att.ok else None, att.reason)
+        self._rngs[len(self.attempts) - 1] = rng
+        return len(self.attempts) - 1 if not att.ok and seed.kind == "collocation" else None
 
-    def _fallbacks(self, seed) -> list:
-        """(seed factory, use_continuation) to try, in order, when a seed fails."""
+    def _key(self, seed, use_continuation):
+        """What makes a seed's attempt reproducible: the problem, the seed and the options that act."""
+        tp = self.tp
+        ends = (tuple(sorted((str(k), float(v)) for k, v in tp.start.items())),
+                tuple(sorted((str(k), float(v)) for k, v in tp.end.items())))
+        return (id(tp.cp), tp.T, ends, seed.kind, seed.label, seed.index, seed.cost, use_continuation)
+
+    def _escalate(self, i: int) -> None:
+        """The failed collocation seed of attempt i, again as the random seed of its index with continuation."""
         tp, opts = self.tp, self.opts
-        out = []
-        if seed.refine is not None:
-            out.append((seed.refine, False))
-        if seed.kind == "collocation":
-            out.append((lambda: seeding.random_seed(tp, seed.index, seed=opts.seed, amplitude=opts.amplitude), True))
-        return out
+        att = self.attempts[i]
+        seed = att.origin
+        best = self._best_cost()
+        if best is not None and att.edge:
+            att.escalations.append("random-seed fallback not tried: the seed's finer collocation presses against "
+                                   "det Ψ = 0, and an extremal is known")
+            return
+        if best is not None and seed.cost is not None and seed.cost > best * (1 + self._margin) + 1e-12:
+            att.escalations.append(f"random-seed fallback not tried: the seed's cost {seed.cost:.6g} exceeds the "
+                                   f"best extremal {best:.6g}")
+            return
+        key = ("escalated",) + self._key(seed, True)
+        if key in self._memo:
+            nxt = replace(self._memo[key], escalations=list(self._memo[key].escalations))
+        else:
+            other = seeding.random_seed(tp, seed.index, seed=opts.seed, amplitude=opts.amplitude)
+            nxt = self._refine(other, True, self._rngs.pop(i), att)
+            nxt.origin, nxt.edge = seed, att.edge
+            self._memo[key] = replace(nxt, escalations=list(nxt.escalations))
+        self.attempts[i] = nxt
+        self._report(nxt.cost if nxt.ok else None, nxt.reason)
 
     def _refine(self, seed, use_continuation, rng, previous: Attempt | None = None) -> Attempt:
         att = refine(self.tp, seed, self.opts, rng, use_continuation=use_continuation)
@@ -168,6 +235,31 @@ class Search:
                 return a
         return None
 
+    def _cheaper_seeds(self, best) -> set:
+        """Flags for collocation minima cheaper than the returned extremal that led to no extremal.
+
+        An interior one must be cheaper by more than the collocation's error (the margin the
+        search observed, at least :data:`SKIP_MARGIN`); one on the chart's edge only cheaper,
+        since its cost is a limit the interior motions approach.
+        """
+        flags, record = set(), []
+        for a in self.attempts:
+            s = a.origin if a.origin is not None else a.seed
+            if getattr(s, "kind", None) != "collocation" or s.cost is None or \
+                    a.strategy.startswith("same collocation minimum"):
+                continue
+            if a.ok and a.cost <= s.cost * (1 + self._margin):
+                continue  # it led to an extremal as cheap as itself
+            if (s.boundary or a.edge) and s.cost < best.cost * (1 - 1e-6):
+                flags.add("cheaper-at-singularity")
+                record.append({"seed": s.label, "cost": s.cost, "where": "det Ψ = 0"})
+            elif s.cost < best.cost / (1 + self._margin):
+                flags.add("cheaper-seed-unresolved")
+                record.append({"seed": s.label, "cost": s.cost, "where": "interior"})
+        if record:
+            best.info["cheaper_seeds"] = record
+        return flags
+
     # ------------------------------------------------------------------ stage 2: extremals → one verified
     def _verified(self, att: Attempt):
         """(attempt, verified Solution or None); a failed verification escalates to 2× segments and steps."""
@@ -184,7 +276,7 @@ class Search:
             nodes = seeding.Seed(label=f"{att.seed.label}, verification escalation", kind="escalation",
                                  t=t, X=x, index=getattr(att.seed, "index", 0))
             nxt = refine(tp, nodes, opts, np.random.default_rng(0), use_continuation=False, M=2 * att.M, K=2 * att.K)
-            nxt.seed = att.seed
+            nxt.seed, nxt.origin, nxt.edge = att.seed, att.origin, att.edge
             nxt.escalations = att.escalations + [f"verification failed at {att.M} segments × {att.K} steps "
                                                  f"({sol.reason})"] + nxt.escalations
             att = nxt
@@ -228,6 +320,7 @@ class Search:
             if batt.seed.kind == "collocation" and batt.seed.cost is not None and \
                     best.cost > 1.05 * batt.seed.cost + 1e-6 * (1 + abs(batt.seed.cost)):
                 best.flags = sorted(set(best.flags) | {"costlier-than-seed"})
+            best.flags = sorted(set(best.flags) | self._cheaper_seeds(best))
         distinct = []
         for a in sorted(good, key=lambda a: a.cost):
             if not any(abs(a.cost - d.cost) <= 1e-7 * (1 + abs(d.cost)) for d in distinct):

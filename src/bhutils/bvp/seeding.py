@@ -48,6 +48,8 @@ class Seed:
 
     ``cost`` is the seed method's own value of the cost (the collocation NLP's),
     ``refine`` a callable giving a better seed of the same origin (or None).
+    ``boundary`` is True for a collocation minimum pressed against det Ψ = 0 (the
+    chart's edge, see :func:`collocation_seeds`).
     """
 
     label: str
@@ -57,6 +59,7 @@ class Seed:
     cost: float | None = None
     index: int = 0
     refine: Callable | None = None
+    boundary: bool = False
 
     def nodes(self, tp, M: int) -> np.ndarray:
         """The guess at the M shooting nodes jT/M (j < M)."""
@@ -307,13 +310,24 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
             g2 = np.linspace(0.0, tp.T, 8 * 4 * intervals + 1)
             X2 = _seed_states(tp, fine, g2)
             return None if X2 is None else Seed(label=f"collocation {i} (4× finer)", kind="collocation", t=g2,
-                                                X=X2, cost=fine.attempt_cost, index=i)
+                                                X=X2, cost=fine.attempt_cost, index=i, boundary=on_boundary(fine))
 
         seeds.append(Seed(label=f"collocation {i}", kind="collocation", t=grid, X=X, cost=dsol.attempt_cost,
-                          index=i, refine=refine))
+                          index=i, refine=refine, boundary=on_boundary(dsol)))
+    edge = sum(s is not None and s.boundary for s in seeds)
     note = (f"collocation seeds (LG3, {intervals} intervals, IPOPT tol {tol:g}, {count} start(s), "
-            f"{sum(s is not None for s in seeds)} converged)")
+            f"{sum(s is not None for s in seeds)} converged" + (f", {edge} at det Ψ = 0" if edge else "") + ")")
     return seeds, note
+
+
+#: A collocation minimum whose smallest |det Ψ| is within this factor of the chart margin is on the edge.
+BOUNDARY_SLACK = 2.0
+
+
+def on_boundary(dsol) -> bool:
+    """The collocation minimum presses against the chart's edge det Ψ = 0 (its margin constraint is active)."""
+    slack = dsol.info.get("chart_slack")
+    return slack is not None and slack < BOUNDARY_SLACK
 
 
 def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0, guess=None, prob=None) -> list:
@@ -321,14 +335,16 @@ def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0,
 
     One lightweight Solution per start, None where IPOPT failed.  The one way the indirect
     solver calls the direct method: seeds, the representatives' coarse costs and the
-    cross-check of suspect extremals.
+    cross-check of suspect extremals.  The motion is kept where det Ψ has the start's sign
+    (``chart=True`` of :func:`bhutils.direct.solve_direct`): the necessary conditions hold
+    only there, and a collocation may otherwise cross det Ψ = 0 between its points.
     """
     from .. import direct
 
     prob = prob if prob is not None else direct.direct_problem(tp.system)
     start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
     return direct.collocation_starts(prob, tp.T, start, end, parameters=tp.cp.parameters, intervals=intervals,
-                                     tol=tol, starts=starts, seed=seed, guess=guess)
+                                     tol=tol, starts=starts, seed=seed, guess=guess, chart=True)
 
 
 def _direct_endpoints(tp, prob, values: dict) -> dict:
