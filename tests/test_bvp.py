@@ -481,3 +481,21 @@ def test_a_suspect_extremal_is_checked_against_the_direct_method_and_refused():
     assert not sol.converged and sol.status == 4 and math.isnan(sol.cost)
     assert sol.info["direct_check"]["direct_cost"] == pytest.approx(0.5 * (v1**2 + v2**2), rel=1e-9)
     assert sol.attempt_cost > sol.info["direct_check"]["direct_cost"] * (1 + 1e-5)
+
+
+def test_when_every_seed_fails_newton_is_seeded_from_a_fine_direct_collocation():
+    """The chained form with 10 coordinates to the same kind of point (cost ½(v₁² + v₂²), μ = 0):
+    Newton fails from every coarse seed and from their escalations.  Before raising, the default
+    seeds it from a fine direct collocation, and reaches the minimum to 1e-12; the result says how
+    it was found and that no second seed confirms it."""
+    ex = E.chained_form(10)
+    S = kinematic_optimal_control(ex.basis, ex.cost)
+    x = ex.basis.q
+    v1, v2 = 1.01, 0.52
+    end = {x[0]: v1, x[1]: v2, **{x[k - 1]: v2 * v1 ** (k - 2) / math.factorial(k - 1) for k in range(3, 11)}}
+    with pytest.warns(UserWarning):
+        sol = solve(S, 1.0, ex.start, end)
+    assert sol.converged and sol.cost == pytest.approx(0.5 * (v1**2 + v2**2), rel=1e-12)
+    assert sol.info["rescue"]["verdict"].startswith("seeded from a fine direct collocation")
+    assert all(not a["ok"] for a in sol.info["rescue"]["failed_seeds"])
+    assert "not-confirmed-minimum" in sol.flags

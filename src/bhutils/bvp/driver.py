@@ -109,6 +109,8 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
         if second.converged and second.cost < sol.cost * (1 - 1e-9):
             sol = second
         sol.info["widened"] = record
+    if _should_rescue(sol, guess, opts):
+        sol = _rescue_with_direct(tp, sol, opts, memo)
     if opts.method == "indirect" and verification.suspect(sol):
         sol = _cross_check_with_direct(tp, sol, opts)
     sol.info["time"] = time.perf_counter() - t_begin
@@ -135,6 +137,41 @@ def _should_widen(sol, guess, opts) -> bool:
     or that a cheaper interior seed leaves in doubt."""
     return (sol.converged and guess is None and opts.starts is None and opts.method == "indirect"
             and bool({"not-confirmed-minimum", "cheaper-seed-unresolved"} & set(sol.flags)))
+
+
+def _should_rescue(sol, guess, opts) -> bool:
+    """Every seed of the default search failed: one escalation is left before raising."""
+    return (not sol.converged and guess is None and opts.method == "indirect" and opts.seeding == "collocation"
+            and sol.info.get("seeding", "").startswith("collocation seeds"))
+
+
+def _rescue_with_direct(tp, sol, opts, memo) -> Solution:
+    """The last escalation: Newton from a fine direct collocation (32 intervals, tight tolerance).
+
+    The coarse seeds are 3-interval collocations; where the necessary conditions are badly
+    scaled (the chained form's multipliers span many orders of magnitude) Newton needs a
+    seed that is already close in the coordinates.  The failure is returned if this fails too.
+    """
+    t0 = time.perf_counter()
+    try:
+        ref = verification.direct_cross_check(tp)
+    except Exception as exc:  # noqa: BLE001 - the escalation is extra; its failure is recorded, not fatal
+        sol.info["rescue"] = {"error": f"{type(exc).__name__}: {exc}"}
+        return sol
+    if ref is None:
+        sol.info["rescue"] = {"verdict": "the fine direct collocation failed too"}
+        return sol
+    second = _solve_point(tp, ref, opts, memo)
+    record = {"direct_cost": ref.attempt_cost, "converged": second.converged,
+              "time": time.perf_counter() - t0}
+    if not second.converged:
+        sol.info["rescue"] = {**record, "verdict": "Newton from the fine direct solution failed"}
+        return sol
+    # One seed reached it: nothing confirms it is the cheapest extremal.
+    second.flags = sorted(set(second.flags) | {"not-confirmed-minimum"})
+    second.info["rescue"] = {**record, "verdict": "seeded from a fine direct collocation after every seed failed",
+                             "failed_seeds": sol.info.get("attempts")}
+    return second
 
 
 def _cross_check_with_direct(tp, sol, opts) -> Solution:

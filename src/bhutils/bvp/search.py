@@ -224,14 +224,21 @@ class Search:
         return min(costs) if costs else None
 
     def _twin(self, seed):
-        """An earlier attempt from the same collocation minimum, if any."""
+        """An earlier attempt from the same collocation minimum, if any.
+
+        The same minimum means the same motion: the coordinates agree to 1e-3 and the costs
+        to 1e-4, both well inside what the coarse NLP's tolerance leaves between two starts
+        that converge to one minimum.  The other states (u, μ) are recovered from finite
+        differences and are noisier, so they are not compared.
+        """
         if seed.kind != "collocation" or seed.cost is None:
             return None
+        rows = seeding.coordinate_rows(self.tp)
         for a in self.attempts:
             s = a.seed
             if getattr(s, "kind", None) == "collocation" and s.cost is not None and a.ok and \
-                    abs(s.cost - seed.cost) <= 1e-6 * (1 + abs(seed.cost)) and s.X.shape == seed.X.shape and \
-                    np.max(np.abs(s.X - seed.X) / (1 + np.abs(s.X))) < 1e-3:
+                    abs(s.cost - seed.cost) <= 1e-4 * (1 + abs(seed.cost)) and s.X.shape == seed.X.shape and \
+                    np.max(np.abs(s.X[rows] - seed.X[rows]) / (1 + np.abs(s.X[rows]))) < 1e-3:
                 return a
         return None
 

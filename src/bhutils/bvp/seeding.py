@@ -127,7 +127,8 @@ def _bump(rng, tau):
     return out
 
 
-def _coordinate_rows(tp) -> list:
+def coordinate_rows(tp) -> list:
+    """The rows of the states that are coordinates (or, without a basis, the states fixed at the start)."""
     system = tp.system
     idx = {s: i for i, s in enumerate(system.states)}
     return [idx[c] for c in (system.coordinates or system.fixed_start) if c in idx]
@@ -147,7 +148,7 @@ def random_seed(tp, i: int, *, seed: int, amplitude: float, retry: int = 0, grid
     amp = amplitude * (0.2 if i == 0 and retry == 0 else 1.0)
     rows = {}
     idx = {s: k for k, s in enumerate(system.states)}
-    for k in _coordinate_rows(tp):
+    for k in coordinate_rows(tp):
         c = system.states[k]
         q0 = tp.start.get(c, tp.end.get(c, 0.0))
         q1 = tp.end.get(c, tp.start.get(c, 0.0))
@@ -174,7 +175,7 @@ def perturbed(tp, seed: Seed, retry: int, *, amplitude: float, base: int = 0) ->
     tau = seed.t / tp.T
     # The lowest mode only: higher harmonics would put loops into the path (Heisenberg's costlier extremals).
     rows = {k: seed.X[k] + amplitude * tp.scale * rng.standard_normal() * np.sin(np.pi * tau)
-            for k in _coordinate_rows(tp)}
+            for k in coordinate_rows(tp)}
     X = recover(tp.cp, seed.t, rows, np.zeros_like(seed.X))
     return Seed(label=f"{seed.label}, perturbed ({retry})", kind=seed.kind, t=seed.t, X=X, index=seed.index)
 
@@ -263,7 +264,7 @@ def _seed_from_rows(tp, t, Xg, gnames, what) -> Seed:
     if not np.all(np.isfinite(Xg)):
         raise BHError(f"{what} contains non-finite values (NaN or inf); a guess must be finite at every time")
     where = _rows_by_name(system.states, gnames)
-    coords = set(_coordinate_rows(tp))
+    coords = set(coordinate_rows(tp))
     if not where:
         raise ShapeError(f"{what} names none of the states {', '.join(map(symbol_name, system.states))}")
     if not coords <= set(where):
