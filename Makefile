@@ -125,7 +125,7 @@ test: $(KERNEL) node browser-deps
 # xdist run, so both cores stay busy until the last test.
 test-pytest: $(KERNEL)
 	notebooks=$$($(LIST_NOTEBOOKS)); \
-	$(PY) -m pytest -p tests.conftest --nbval-lax $(XDIST) $$notebooks tests/ --ignore=tests/browser
+	$(PY) -m pytest -p tests.conftest --nbval-lax $(XDIST) --durations=20 $$notebooks tests/ --ignore=tests/browser
 
 test-unit: $(STAMP)
 	$(PY) -m pytest $(XDIST) tests/ --ignore=tests/browser

@@ -85,8 +85,10 @@ def reference(S, E, end):
                         raise_on_failure=False, chart=True)
     if not best.solver_success:
         return None
+    # A motion pressed against the chart's margin converges slowly in N (an active path constraint):
+    # 256 intervals bound the reference's cost there.
     fine = direct_converged_cost(S, E.T, E.start, end, parameters=E.values or None, rel_tol=1e-10, intervals=32,
-                                 guess=best, raise_on_failure=False, chart=True)
+                                 max_intervals=256, guess=best, raise_on_failure=False, chart=True)
     sol = fine if fine.solver_success else best
     slack = sol.info.get("chart_slack")
     return sol.attempt_cost, slack is not None and slack < 2.0

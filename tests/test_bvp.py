@@ -344,7 +344,8 @@ def test_finer_collocation_seed_when_a_coarse_one_fails(heis, monkeypatch):
         return seeds, note
 
     monkeypatch.setattr(seeding, "collocation_seeds", first_seed_is_useless)
-    sol = solve(cp, 1.0, ex.start, ex.end, starts=1)
+    # Two meshes (16, 32 segments) are enough to fail before escalating; each further one compiles kernels.
+    sol = solve(cp, 1.0, ex.start, ex.end, starts=1, max_segments=32)
     assert calls == [3, "refine"]
     assert sol.converged and abs(sol.cost - math.pi) <= 1e-9 * math.pi
     assert sol.info["attempts"][0]["seed"] == "collocation 0 (4× finer)"

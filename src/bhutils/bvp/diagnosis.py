@@ -166,6 +166,14 @@ def explain(tp, search) -> str:
         if np.isfinite(worst) and worst < 1e-6:
             causes.append(f"the path passes near a chart singularity (Ψ's singular values reach a ratio of {worst:.1e}): "
                           "use coordinates that are regular along the motion, or a guess that avoids the singular set")
+    edge = [a for a in attempts if a.edge or getattr(a.origin if a.origin is not None else a.seed, "boundary", False)]
+    if edge:
+        costs = [s.cost for s in (a.origin if a.origin is not None else a.seed for a in edge) if s.cost is not None]
+        low = f" (cost down to {min(costs):.6g})" if costs else ""
+        causes.append(f"{len(edge)} of {len(attempts)} collocation seeds press against det Ψ = 0{low}, where these coordinates and the necessary conditions break down: the "
+                      "cheapest motions approach the chart's edge, and the minimum may not be attained inside it. "
+                      "Solve with method='direct' (solve_direct(chart=True) keeps the motion inside), or use "
+                      "coordinates regular along the motion")
     if any("verification failed" in r for r in reasons):
         causes.append("Newton converged but the independent verification rejected it: pass segments= a larger "
                       "number (shorter segments) or a smaller tol")

@@ -161,7 +161,8 @@ def _rescue_with_direct(tp, sol, opts, memo) -> Solution:
     if ref is None:
         sol.info["rescue"] = {"verdict": "the fine direct collocation failed too"}
         return sol
-    second = _solve_point(tp, ref, opts, memo)
+    # Close in the coordinates, the seed needs no more than 4× the default segments.
+    second = _solve_point(tp, ref, replace(opts, max_segments=min(opts.max_segments, 4 * opts.segments)), memo)
     record = {"direct_cost": ref.attempt_cost, "converged": second.converged,
               "time": time.perf_counter() - t0}
     if not second.converged:
