@@ -22,6 +22,7 @@ from bhutils.classical import (
     euler_poisson_map,
     kinematic_lagrange_multipliers,
     kinematic_pmp,
+    kinematic_pmp_map,
     ordinary_boundary,
     pmp_theorem2_map,
     vakonomic,
@@ -306,6 +307,27 @@ def test_pmp_map_detects_a_wrong_vector_field():
     bad = replace(S, rhs=rhs)
     res = pmp_theorem2_map(bad, dynamic_pmp(E.basis, E.lagrangian, E.cost)).vector_field_residual()
     assert any(not is_zero(e) for e in res)
+
+
+@pytest.mark.parametrize("make", [examples.heisenberg, examples.vertical_disc, examples.falling_disc],
+                         ids=["Heisenberg", "vertical disc", "falling disc"])
+def test_kinematic_pmp_is_theorem_1(make):
+    """Theorem 1 is Pontryagin on q: p = Ψᵀ(μ, ∂C/∂u), and the map carries one flow onto the other."""
+    E = make()
+    B = E.basis
+    S = kinematic_optimal_control(B, E.cost)
+    phi = kinematic_pmp_map(S)
+    p = phi.target.costates
+    contracted = B.Phi.T * sp.Matrix([phi.forward[c] for c in p])
+    assert is_zero(contracted - sp.Matrix(list(B.mu) + [sp.diff(S.cost, u) for u in B.u_free]))
+    assert all(is_zero(e) for e in phi.inverse_residual())
+    assert all(is_zero(e) for e in phi.vector_field_residual())
+    # numerically: a solution's states map to costates and back
+    sol = solve(S, E.T, E.start, E.end, parameters=E.values or None)
+    back = phi.apply_inverse(phi.apply(sol.x, E.values), E.values)
+    assert np.allclose(back, sol.x, atol=1e-10)
+    with pytest.raises(BHError, match="kinematic_optimal_control"):
+        kinematic_pmp_map(phi.target)
 
 
 def test_dynamic_pmp_bad_input():

@@ -37,6 +37,7 @@ __all__ = [
     "dynamic_pmp",
     "FormMap",
     "pmp_theorem2_map",
+    "kinematic_pmp_map",
     "euler_poisson_map",
     "dynamic_classical",
     "ordinary_boundary",
@@ -538,6 +539,60 @@ def pmp_theorem2_map(theorem2: FirstOrderSystem, pmp: FirstOrderSystem | None = 
     backward.update({j: _simplify(B, pmp.time_derivative(a)) for j, a in zip(jf, a_of_p)})
     backward.update({mu: _simplify(B, Pq[s]) for s, mu in enumerate(B.mu)})
     return FormMap(theorem2, pmp, forward, backward)
+
+
+def kinematic_pmp_map(theorem1: FirstOrderSystem, pmp: FirstOrderSystem | None = None) -> FormMap:
+    """Theorem 1's (q, u^I, μ) ↔ Pontryagin's (q, p) of :func:`kinematic_pmp`.
+
+    The Legendre transform of the augmented integrand C + μ_σ u^σ with
+    u = Ψ q̇ (Chapter 3, eq. ch3-pmp-map): the quasi-components of the costate
+    are the multipliers and the control momenta,
+
+        p = Ψᵀ (μ, ∂C/∂u)   (p·Φ_σ = μ_σ, p·Φ_I = ∂C/∂u^I),
+
+    and back, u^I = w^I(q, p) (the controls Pontryagin's stationarity
+    eliminates) and μ_σ = p·Φ_σ.  ``vector_field_residual()`` = 0 and
+    ``inverse_residual()`` = 0 prove that Theorem 1 is the normal Pontryagin
+    system written in (u^I, μ) instead of the costates; :meth:`FormMap.apply`
+    maps a Theorem 1 solution's states to costates numerically.
+
+    Parameters
+    ----------
+    theorem1 : FirstOrderSystem
+        :func:`~bhutils.optimal.kinematic_optimal_control` of a problem.
+    pmp : FirstOrderSystem, optional
+        :func:`kinematic_pmp` of the same basis and cost; built if omitted.
+
+    Examples
+    --------
+    >>> from bhutils import examples
+    >>> from bhutils.optimal import kinematic_optimal_control
+    >>> E = examples.heisenberg()
+    >>> phi = kinematic_pmp_map(kinematic_optimal_control(E.basis, E.cost))
+    >>> phi.forward[sp.Symbol("p_z")], phi.backward[sp.Symbol("mu_1")]
+    (-mu_1, -p_z)
+    >>> phi.vector_field_residual() == sp.zeros(6, 1) == phi.inverse_residual()
+    True
+    """
+    if theorem1.formulation != "kinematic-boltzmann-hamel":
+        raise BHError(f"the first system must come from kinematic_optimal_control (Theorem 1); "
+                      f"got formulation {theorem1.formulation!r}")
+    prob = theorem1.problem
+    pmp = kinematic_pmp(prob.basis, prob.cost) if pmp is None else pmp
+    if pmp.formulation != "kinematic-pmp":
+        raise BHError(f"pmp must come from kinematic_pmp; got formulation {pmp.formulation!r}")
+    _same_problem(theorem1, pmp)
+    B = theorem1.basis
+    m, n = B.m, B.n
+    p = pmp.costates[:n]
+    P = sp.Matrix(list(B.mu) + [sp.diff(theorem1.cost, u) for u in B.u_free])
+    forward = {s: s for s in B.q}
+    forward.update(zip(p, (B.Psi.T * P).applyfunc(lambda e: _simplify(B, e))))
+    Pq = B.Phi.T * sp.Matrix(p)
+    backward = {s: s for s in B.q}
+    backward.update({u: pmp.controls[str(u)] for u in B.u_free})
+    backward.update({mu: _simplify(B, Pq[s]) for s, mu in enumerate(B.mu)})
+    return FormMap(theorem1, pmp, forward, backward)
 
 
 def euler_poisson_map(theorem2: FirstOrderSystem, classical: FirstOrderSystem | None = None) -> FormMap:
