@@ -1318,13 +1318,29 @@ class QuasiBasis:
         >>> u = B.numeric(B.Psi * sp.Matrix(B.qdot), [B.q, B.qdot])
         >>> [float(v) for v in u([0.0, 1.0, 0.0], [1.0, 0.0, 1.0]).ravel()]
         [0.0, 1.0, 0.0]
+        >>> import numpy as np
+        >>> u(np.zeros((3, 5)), np.ones((3, 5))).shape   # along a solution
+        (3, 1, 5)
         """
         values = dict(values or {})
         missing = [p for p in self.parameters if p not in values]
         if missing:
             raise SymbolError(f"numeric() needs numbers for the parameters {sorted(map(str, missing))}")
         e = expr.subs(values) if hasattr(expr, "subs") else sp.sympify(expr).subs(values)
-        return sp.lambdify([list(g) for g in args], e, modules="numpy")
+        groups = [list(g) for g in args]
+        if not isinstance(e, sp.MatrixBase):
+            return sp.lambdify(groups, e, modules="numpy")
+        # Entry by entry, so that constant entries broadcast against arrays: at
+        # points along a solution (args of shape (n, k)) the result has shape
+        # (rows, cols, k).
+        shape, flat = e.shape, sp.lambdify(groups, list(e), modules="numpy")
+
+        def matrix(*values):
+            out = flat(*values)
+            common = np.broadcast_shapes(*(np.shape(v) for v in out))
+            return np.array([np.broadcast_to(v, common) for v in out]).reshape(shape + common)
+
+        return matrix
 
     @classmethod
     def from_vector_fields(cls, coordinates, fields, controls=None, **kwargs) -> "QuasiBasis":
