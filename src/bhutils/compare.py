@@ -23,6 +23,7 @@ import sympy as sp
 from scipy.integrate import solve_bvp
 
 from . import bvp
+from .classical import kinematic_pmp_map
 
 __all__ = ["FormulationComparison", "timed", "machine_info", "machine_description", "TOL", "NODES", "MAX_NODES"]
 
@@ -65,11 +66,6 @@ def timed(fn, *args, **kw):
 TOL, NODES, MAX_NODES = 1e-6, 41, 1500
 
 
-def on_grid(f, shape, *args):
-    """A lambdified list of expressions on a grid (constants broadcast)."""
-    return np.array([np.broadcast_to(np.asarray(e, float), shape) for e in f(*args)])
-
-
 class FormulationComparison:
     """The kinematic forms of one example, with consistent guesses and one solver.
 
@@ -89,13 +85,12 @@ class FormulationComparison:
         self.compile_time, self.num = {}, {}
         for key, S in systems.items():
             self.num[key], self.compile_time[key] = timed(S.numeric, parameters=vals)
-        q, uf, mu = list(B.q), list(B.u_free), list(B.mu)
+        q, uf = list(B.q), list(B.u_free)
         self.n = len(q)
-        C = systems["BH"].cost
-        self.qdot_of = sp.lambdify([q, uf], list(B.kinematics.subs(vals)))
-        self.p_of = sp.lambdify([q, uf, mu], list((B.Psi.T * sp.Matrix(mu + [sp.diff(C, v) for v in uf])).subs(vals)))
-        self.Psi_free = sp.lambdify([q], list(B.Psi[B.m:, :].subs(vals)))
-        self.Phi_constrained = sp.lambdify([q], list(B.Phi[:, :B.m].subs(vals)))
+        self.qdot_of = B.numeric(B.kinematics, [q, uf], vals)  # q̇ = Φ_I u^I
+        self.Psi_free = B.numeric(B.Psi[B.m:, :], [q], vals)    # u^I = Ψ^I q̇
+        # (q, u^I, μ) ↔ (q, p): p = Ψᵀ(μ, ∂C/∂u), u^I = w^I(q, p), μ_σ = p·Φ_σ
+        self.to_pmp = kinematic_pmp_map(systems["BH"], systems["PMP"]) if "PMP" in systems else None
         LM = systems["LM"]  # its start_conditions are the constraints a(q) q̇, which its ODE only differentiates
         self.constraint = sp.lambdify([list(LM.states)], [sp.sympify(c).subs(vals) for c in LM.start_conditions])
         self.t = np.linspace(0.0, ex.T, NODES)
@@ -106,21 +101,19 @@ class FormulationComparison:
         """Boltzmann–Hamel states (q, u^I, μ) on a grid → the same curve in every form."""
         n, k = self.n, X.shape[1]
         Q, U, MU = X[:n], X[n:2 * n - self.B.m], X[2 * n - self.B.m:]
-        return {"BH": X,
-                "LM": np.vstack([Q, on_grid(self.qdot_of, (k,), Q, U), MU]),
-                "PMP": np.vstack([Q, on_grid(self.p_of, (k,), Q, U, MU)])}
+        out = {"BH": X, "LM": np.vstack([Q, self.qdot_of(Q, U)[:, 0, :], MU])}
+        if self.to_pmp is not None:
+            out["PMP"] = self.to_pmp.apply(X, self.values)
+        return out
 
     def to_bh(self, key, sol):
         """A converged LM or PMP solution in Boltzmann–Hamel variables (q, u^I, μ) on its mesh."""
-        n, m, X = self.n, self.B.m, sol.x
+        n, X = self.n, sol.x
         Q = X[:n]
         if key == "LM":  # u^I = Ψ^I(q) q̇, μ unchanged
-            W = on_grid(self.Psi_free, sol.t.shape, Q).reshape(n - m, n, len(sol.t))
-            return np.vstack([Q, np.einsum("ijk,jk->ik", W, X[n:2 * n]), X[2 * n:]])
+            return np.vstack([Q, np.einsum("ijk,jk->ik", self.Psi_free(Q), X[n:2 * n]), X[2 * n:]])
         # PMP: u^I = w^I (the eliminated controls), μ_σ = p_i Φ^i_σ
-        U = np.array([sol.controls[str(u)] for u in self.B.u_free])
-        Phi = on_grid(self.Phi_constrained, sol.t.shape, Q).reshape(n, m, len(sol.t))
-        return np.vstack([Q, U, np.einsum("ijk,ik->jk", Phi, X[n:])])
+        return self.to_pmp.apply_inverse(X, self.values)
 
     def guess(self, seed, amplitude=0.2, mu_scale=1.0):
         rng = np.random.default_rng(seed)
@@ -131,8 +124,7 @@ class FormulationComparison:
         for k in range(1, 4):
             Q = Q + amplitude * span * rng.standard_normal((n, 1)) * np.sin(k * np.pi * tau) / k
         Qdot = np.gradient(Q, t, axis=1, edge_order=2)
-        W = on_grid(self.Psi_free, t.shape, Q).reshape(n - self.B.m, n, len(t))
-        U = np.einsum("ijk,jk->ik", W, Qdot)
+        U = np.einsum("ijk,jk->ik", self.Psi_free(Q), Qdot)
         MU = mu_scale * rng.standard_normal((self.B.m, 1)) * np.ones_like(t)
         return self.map_bh(np.vstack([Q, U, MU]))
 
