@@ -16,7 +16,7 @@ from .basis import (
     transpositional_residual,
 )
 from .classical import dynamic_classical, kinematic_lagrange_multipliers, kinematic_pmp, lagrange_dalembert, vakonomic
-from .classical import FormMap, dynamic_pmp, euler_poisson_map, ordinary_boundary, pmp_theorem2_map
+from .classical import FormMap, dynamic_pmp, euler_poisson_map, kinematic_pmp_map, ordinary_boundary, pmp_theorem2_map
 from .conjugate import ConjugateResult, conjugate_times
 from .casadi_bridge import casadi_available, to_casadi
 from .optimal import dynamic_cost, dynamic_optimal_control, kinematic_cost, kinematic_optimal_control
@@ -56,6 +56,7 @@ __all__ = [
     "lagrange_dalembert",
     "kinematic_lagrange_multipliers",
     "kinematic_pmp",
+    "kinematic_pmp_map",
     "vakonomic",
     "dynamic_classical",
     "dynamic_pmp",
