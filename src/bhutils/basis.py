@@ -1330,14 +1330,15 @@ class QuasiBasis:
         groups = [list(g) for g in args]
         if not isinstance(e, sp.MatrixBase):
             return sp.lambdify(groups, e, modules="numpy")
-        # Entry by entry, so that constant entries broadcast against arrays: at
-        # points along a solution (args of shape (n, k)) the result has shape
-        # (rows, cols, k).
+        # Entry by entry, so that constant entries broadcast against the
+        # arguments: at points along a solution (args of shape (n, k)) the
+        # result has shape (rows, cols, k), even where every entry is constant.
         shape, flat = e.shape, sp.lambdify(groups, list(e), modules="numpy")
 
         def matrix(*values):
             out = flat(*values)
-            common = np.broadcast_shapes(*(np.shape(v) for v in out))
+            inputs = [np.shape(a) for group in values for a in group]
+            common = np.broadcast_shapes(*inputs, *(np.shape(v) for v in out))
             return np.array([np.broadcast_to(v, common) for v in out]).reshape(shape + common)
 
         return matrix
