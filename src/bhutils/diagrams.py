@@ -183,7 +183,7 @@ def falling_disc_diagram(ax=None, *, phi=0.7, theta=0.85, psi=1.0, x=1.0, y=0.8,
     return ax
 
 
-def rigid_body_diagram(ax=None, *, psi=0.6, theta=-0.35, phi=0.5, sides=(1.0, 0.6, 0.35), title=None):
+def rigid_body_diagram(ax=None, *, psi=0.6, theta=-0.35, phi=0.5, sides=(1.2, 0.8, 0.45), title=None):
     """Draw the free rigid body (paper §5.3): the space frame and the body frame.
 
     The body, a box with edges along its principal axes, is turned by
@@ -204,8 +204,9 @@ def rigid_body_diagram(ax=None, *, psi=0.6, theta=-0.35, phi=0.5, sides=(1.0, 0.
     for e, name in zip(_E, ("$x$", "$y$", "$z$")):
         _arrow(ax, np.zeros(3), 0.9 * e, name, color="0.55")
     for k, name in enumerate((r"$b_x\ (\omega_x)$", r"$b_y\ (\omega_y)$", r"$b_z\ (\omega_z)$")):
-        _arrow(ax, np.zeros(3), 0.8 * R[:, k], name, color=f"C{k}")
-    lim = 0.9
+        _arrow(ax, np.zeros(3), 1.0 * R[:, k], name, color=f"C{k}")
+    lim = 1.0
+    ax.view_init(30, -10)
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
     ax.set_zlim(-lim, lim)
