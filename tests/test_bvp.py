@@ -500,3 +500,24 @@ def test_when_every_seed_fails_newton_is_seeded_from_a_fine_direct_collocation()
     assert sol.info["rescue"]["verdict"].startswith("seeded from a fine direct collocation")
     assert all(not a["ok"] for a in sol.info["rescue"]["failed_seeds"])
     assert "not-confirmed-minimum" in sol.flags
+
+
+def test_more_starts_never_return_a_costlier_extremal():
+    """starts=k+1 runs the seeds of starts=k and more, so its cost is never higher (issue 11).
+    On the dynamic vertical disc's end point above, k = 1 … 6 reach 139.09 and then 109.5498;
+    on the falling disc with the end tilt θ = 0.02, starts=2 used to fail where starts=1 converged."""
+    ex = E.vertical_disc(dynamic=True)
+    S = dynamic_optimal_control(ex.basis, ex.lagrangian, ex.cost)
+    x, y, th, ph = ex.basis.q
+    end = {**ex.end, x: 0.7313616234063982, y: -0.8348692274916687, th: 1.0087697069254973,
+           ph: -0.25790330816772}
+    costs = [solve(S, ex.T, ex.start, end, starts=k).cost for k in range(1, 7)]
+    assert all(b <= a * (1 + 1e-9) for a, b in zip(costs, costs[1:])), costs
+    assert costs[-1] == pytest.approx(109.54980670598951, rel=1e-9) and costs[0] > costs[-1] * 1.2
+
+    fd = E.falling_disc()
+    Sf = kinematic_optimal_control(fd.basis, fd.cost)
+    tilt = {**fd.end, fd.basis.q[1]: 0.02}
+    one, two = (solve(Sf, fd.T, fd.start, tilt, parameters=fd.values, starts=k) for k in (1, 2))
+    assert one.converged and two.converged and two.cost <= one.cost * (1 + 1e-9)
+    assert one.cost == pytest.approx(1.2338576295, rel=1e-9)
