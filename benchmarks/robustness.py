@@ -6,11 +6,11 @@ start, end)`` is compared with the best of a 12-start direct multistart
 (LG3 collocation, ``bhutils.direct.solve_direct`` with ``starts=12``), whose
 best start is then refined by doubling the grid until its cost settles to
 1e-10 (``direct_converged_cost``).  Every direct solve keeps the motion
-inside the chart (``chart=True``: det Ψ keeps the start's sign, with a margin
-of 1 % of its end value): a collocation may otherwise cross det Ψ = 0 between
+inside the chart (``chart=True``: det Ψ and the denominators of Ψ and Φ keep their
+start's signs, with a margin of 1 % of their end values): a collocation may otherwise cross det Ψ = 0 between
 its points (the falling disc "through flat"), which the dynamics q̇ = Φ u do
 not allow.  A reference pressed against that margin is counted in the column
-"reference at det Ψ = 0": the infimum inside the chart is then not attained,
+"reference at the chart's edge": the infimum inside the chart is then not attained,
 and the default must say so (flag ``cheaper-at-singularity``).  For a system that declares its angles the
 default solves the configuration (it searches the end point's representatives);
 the reference is then the better of the direct multistarts to the literal end
@@ -155,7 +155,7 @@ def run(names, draws: int, seed: int = 2026):
 def markdown(rows) -> str:
     lines = ["### Robustness: the default `solve` against a 12-start fine direct multistart, random end points", "",
              "| system | draws | hits | better than direct | misses (flagged) | failures | no reference | "
-             "reference at det Ψ = 0 | success rate | median time (s) |",
+             "reference at the chart's edge | success rate | median time (s) |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     tot = {"draws": 0, "ok": 0}
     for name, draws, c, flagged, rate, med in rows:
@@ -167,7 +167,7 @@ def markdown(rows) -> str:
         lines.append(f"| **all** | {tot['draws']} | | | | | | | {100 * tot['ok'] / tot['draws']:.1f} % | |")
     lines += ["", "A hit: equal to the reference to 1e-6 relative; better: lower than the reference by more "
               "(the direct multistart missed the minimum); a miss: higher (flagged: the Solution carried a flag); "
-              "a failure: no verified extremal.  Reference at det Ψ = 0: the best direct motion inside the chart "
+              "a failure: no verified extremal.  Reference at the chart's edge: the best direct motion inside the chart "
               "presses against its edge (see the module docstring).", "", machine()]
     return "\n".join(lines)
 

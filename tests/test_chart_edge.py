@@ -1,4 +1,4 @@
-"""Motions that press against det Ψ = 0, the edge of the coordinates' domain (issue 11).
+"""Motions that press against the chart's edge, det Ψ = 0 or a pole of Ψ or Φ (issue 11).
 
 The falling disc's Ψ has det Ψ = sin θ (up to sign): at θ = 0 or π the disc lies
 flat, φ̇ = u/sin θ has no limit and the necessary conditions written in these
@@ -68,7 +68,7 @@ def test_the_default_flags_cheaper_motions_at_the_singularity(disc):
         sol = solve(S, ex.T, ex.start, end, parameters=ex.values)
     assert sol.converged
     assert "cheaper-at-singularity" in sol.flags and "cheaper-at-singularity" in FLAGS
-    edge = [c for c in sol.info["cheaper_seeds"] if c["where"] == "det Ψ = 0"]
+    edge = [c for c in sol.info["cheaper_seeds"] if c["where"] == "chart's edge"]
     assert edge and all(c["cost"] < sol.cost for c in edge)
     # The extremal returned stays inside the chart.
     th = np.asarray(sol.x)[list(sol.states).index(ex.basis.q[1])]
@@ -90,3 +90,13 @@ def test_the_sparse_newton_step_equals_the_dense_one():
     Js[:, 0] = 0.0
     d2, rank2, _ = newton._full_step(Js, r, np.zeros((n, M)))
     assert rank2 < n * M and np.all(np.isfinite(d2))
+
+
+def test_the_chart_edges_are_det_psi_and_the_poles_of_psi_and_phi():
+    from bhutils.direct import chart_edges
+
+    car, body, heis = E.car(), E.rigid_body(inertia=(1, 2, 3)), E.heisenberg()
+    phi, theta = car.basis.q[3], body.basis.q[1]
+    assert chart_edges(car.basis) == [sp.cos(phi)]  # det Ψ = 1, but θ̇ = tan φ v
+    assert [sp.simplify(f**2 - sp.cos(theta) ** 2) for f in chart_edges(body.basis)] == [0]
+    assert chart_edges(heis.basis) == []  # constant det Ψ, polynomial Ψ and Φ: no edge

@@ -115,21 +115,28 @@ class DirectProblem:
         return self._build(self, values)
 
     def chart_function(self, values: Mapping):
-        """det Ψ(q) as a CasADi function of the NLP states, or None (no basis, or det Ψ constant).
+        """The chart's edge functions as a CasADi function of the NLP states, or None.
 
-        Used by ``chart=True``: the motion is kept where det Ψ has its start's sign, the
-        domain of the coordinates (Φ = Ψ⁻¹ and the necessary conditions exist only there).
+        Used by ``chart=True``: the motion is kept where each of them keeps its start's sign,
+        the domain of the coordinates.  They are det Ψ(q) (Φ = Ψ⁻¹ exists only where it is
+        not 0) and the factors of the denominators of Ψ's and Φ's entries (their poles: the
+        car's tan φ at φ = ±π/2, the Euler angles' 1/cos θ), each once.  None when there are
+        none (no basis, or Ψ and Φ polynomial with constant det Ψ).
         """
         import casadi as ca
 
         if self.basis is None:
             return None
-        numbers = {k: float(v) for k, v in {**self.fixed_values, **values}.items()}
-        det = sp.sympify(self.basis.det_Psi).subs(numbers)
         q = list(self.basis.q)
-        if not det.free_symbols or not det.free_symbols <= set(q) or not set(q) <= set(self.states):
+        if not set(q) <= set(self.states):
             return None
-        fq = to_casadi([det], [q], "chart")
+        numbers = {k: float(v) for k, v in {**self.fixed_values, **values}.items()}
+        edges = [f for f in chart_edges(self.basis) if f.free_symbols]
+        edges = [sp.sympify(f).subs(numbers) for f in edges]
+        edges = [f for f in edges if f.free_symbols and f.free_symbols <= set(q)]
+        if not edges:
+            return None
+        fq = to_casadi(edges, [q], "chart")
         x = ca.SX.sym("x", self.n_states)
         pos = [list(self.states).index(c) for c in q]
         return ca.Function("chart", [x], [fq(ca.vertcat(*[x[i] for i in pos]))])
@@ -277,6 +284,36 @@ def _system_problem(system) -> DirectProblem:
         kind="system", states=tuple(fixed), controls=controls, cost=cost, parameters=params,
         rhs=rhs, _build=build,
     )
+
+
+def chart_edges(basis) -> list:
+    """det Ψ and the distinct non-constant factors of the denominators of Ψ and Φ (see ``chart=True``).
+
+    Each vanishes on an edge of the chart: where Ψ is singular or where Ψ or Φ has a pole.
+    Trigonometric functions are written with sines and cosines first, so that tan φ gives cos φ.
+    """
+    q = set(basis.q)
+    out, seen = [], set()
+
+    def add(f):
+        f = sp.sympify(f)
+        if not (f.free_symbols & q) or f in seen or -f in seen:
+            return
+        seen.add(f)
+        out.append(f)
+
+    add(basis.det_Psi)
+    for matrix in (basis.Psi, basis.Phi):
+        for e in matrix:
+            e = sp.sympify(e)
+            if not (e.free_symbols & q) or e.is_polynomial(*q):
+                continue
+            if e.has(sp.tan, sp.cot, sp.sec, sp.csc):
+                e = e.rewrite(sp.cos)
+            _, den = sp.fraction(sp.together(e))
+            for factor, _ in sp.factor_list(den)[1]:
+                add(factor)
+    return out
 
 
 def _with_fixed_values(prob: DirectProblem, fixed: Mapping) -> DirectProblem:
@@ -567,22 +604,29 @@ class _Transcription:
         self.lbx[:nx] = self.ubx[:nx] = self.x0
         self.lbx[nx * N : nx * (N + 1)] = self.ubx[nx * N : nx * (N + 1)] = self.xT
         if self.chart is not None:
-            d0, d1 = (float(self.chart(v)) for v in (self.x0, self.xT))
-            margin = CHART_MARGIN * max(abs(d0), abs(d1))
-            lo, hi = (margin, np.inf) if d0 > 0 else ((-np.inf, -margin) if d0 < 0 else (-np.inf, np.inf))
-            self.lbg[self.ng_eq:], self.ubg[self.ng_eq:] = lo, hi
-            self.chart_bounds = (lo, hi, margin)
+            d0, d1 = (np.array(self.chart(v)).ravel() for v in (self.x0, self.xT))
+            margin = CHART_MARGIN * np.maximum(np.abs(d0), np.abs(d1))
+            sign = np.sign(d0)  # an edge function that vanishes at the start is not bounded
+            lo = np.where(sign > 0, margin, -np.inf)
+            hi = np.where(sign < 0, -margin, np.inf)
+            K = (self.ng - self.ng_eq) // len(d0)
+            self.lbg[self.ng_eq:], self.ubg[self.ng_eq:] = np.tile(lo, K), np.tile(hi, K)
+            self.chart_bounds = (sign, margin)
 
     def chart_slack(self, V) -> float | None:
-        """min over the LG points of |det Ψ| / margin on the start's side (1 = on the bound), or None."""
-        if self.chart is None or not np.isfinite(self.chart_bounds[2]) or self.chart_bounds[2] <= 0:
+        """min over the LG points and the edge functions of |f| / margin on the start's side
+        (1 = on the bound), or None without a chart constraint."""
+        if self.chart is None:
+            return None
+        sign, margin = self.chart_bounds
+        active = (sign != 0) & (margin > 0)
+        if not np.any(active):
             return None
         nXb, nXc, _ = self.sizes
         Xc = np.asarray(V)[nXb : nXb + nXc].reshape(-1, self.nx).T
-        d = np.array(self.chart.map(Xc.shape[1])(Xc)).ravel()
-        lo, hi, margin = self.chart_bounds
-        side = d if np.isfinite(lo) else -d
-        return float(np.min(side) / margin)
+        d = np.array(self.chart.map(Xc.shape[1])(Xc))  # (edges, K)
+        side = (sign[:, None] * d)[active] / margin[active][:, None]
+        return float(np.min(side))
 
     # guesses --------------------------------------------------------------
     def guess_from(self, guess):
@@ -897,14 +941,16 @@ def solve_direct(
         10⁻⁶–3·10⁻⁴), so the default 1e-3 accepts the usual grids; pass a smaller
         value with a fine grid to certify more.
     chart : bool
-        Keep the motion where det Ψ(q) has the sign it has at the start, with
-        |det Ψ| at every LG point at least :data:`CHART_MARGIN` times its larger
-        end value: the domain of the coordinates, where Φ = Ψ⁻¹ exists (for the
-        falling disc, the disc never lies flat).  Without it a motion may cross
-        det Ψ = 0 between the collocation points, which the dynamics q̇ = Φ u
-        do not allow.  ``info["chart_slack"]`` is the smallest |det Ψ| along the
-        motion in units of that margin (1: pressed against it).  Ignored when
-        det Ψ is constant.
+        Keep the motion inside the chart: det Ψ(q) and each factor of the
+        denominators of Ψ and Φ (:func:`chart_edges`) keep the sign they have at
+        the start, with |f| at every LG point at least :data:`CHART_MARGIN` times
+        its larger end value.  That is the domain of the coordinates, where Ψ
+        and Φ = Ψ⁻¹ exist: the falling disc never lies flat (sin θ), the car
+        never steers at a right angle (cos φ of tan φ), Euler angles stay off
+        gimbal lock.  Without it a motion may cross an edge between the
+        collocation points, which the dynamics q̇ = Φ u do not allow.
+        ``info["chart_slack"]`` is the smallest |f| along the motion in units of
+        its margin (1: pressed against it).  Ignored when there is no edge.
 
     Returns
     -------

@@ -58,7 +58,7 @@ class Attempt:
     escalations: list = field(default_factory=list)
     verification: dict | None = None
     origin: object = None  # the search's seed this attempt escalated from (None: ``seed`` itself)
-    edge: bool = False  # that seed, or its finer collocation, pressed against det Ψ = 0
+    edge: bool = False  # that seed, or its finer collocation, pressed against the chart's edge
 
     def __repr__(self):
         label = self.seed.label if hasattr(self.seed, "label") else type(self.seed).__name__

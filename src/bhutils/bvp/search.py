@@ -13,7 +13,7 @@
    found so far by more than the collocation's observed error (at least 10 %)
    is recorded but not refined: a local minimum of the coarse NLP that much
    costlier cannot hold the cheapest extremal.  A collocation minimum pressed
-   against det Ψ = 0 (the chart's edge, where the necessary conditions break
+   against the chart's edge (det Ψ = 0 or a pole of Ψ or Φ, where the necessary conditions break
    down) comes after every interior seed and is refined only if no extremal
    has been found yet: Newton cannot converge to a motion on that edge.
 2. **Verify** (:meth:`Search.result`).  Converged attempts are verified
@@ -78,7 +78,7 @@ def plan(tp, guess, opts) -> tuple[list, str]:
         out.append((s, False) if s is not None else
                    (seeding.random_seed(tp, i, seed=opts.seed, amplitude=opts.amplitude), True))
     # Cheapest collocation minimum first: it usually holds the answer, and it sets the bar for the others.
-    # Seeds on the chart's edge (det Ψ = 0) last: Newton cannot converge to a motion there.
+    # Seeds on the chart's edge last: Newton cannot converge to a motion there.
     out.sort(key=lambda sc: (sc[0].boundary, sc[0].cost is None, sc[0].cost if sc[0].cost is not None else 0.0,
                              sc[0].index))
     return out, note
@@ -102,7 +102,7 @@ class Search:
 
         The fallback is the slow escalation; it runs after all seeds so that it is spent only
         where it can change the answer: when no extremal is known yet, or for a failed seed
-        cheaper than the best extremal whose finer collocation did not press against det Ψ = 0.
+        cheaper than the best extremal whose finer collocation did not press against the chart's edge.
         """
         pending = [i for i in (self.run(seed, c) for seed, c in seeds) if i is not None]
         for i in pending:
@@ -130,8 +130,8 @@ class Search:
         if seed.boundary and best is not None:
             self.attempts.append(Attempt(seed=seed, V=np.zeros((tp.n, 1)), M=0, K=0, ok=False,
                                          strategy=f"not refined: its collocation minimum ({seed.cost:.6g}) presses "
-                                                  "against det Ψ = 0, where the necessary conditions break down"))
-            self._report(None, "not refined (collocation minimum at det Ψ = 0)")
+                                                  "against the chart's edge, where the necessary conditions break down"))
+            self._report(None, "not refined (collocation minimum at the chart's edge)")
             return None
         if seed.kind == "collocation" and seed.cost is not None and best is not None and \
                 seed.cost > best * (1 + self._margin) + 1e-12:
@@ -192,7 +192,7 @@ class Search:
         best = self._best_cost()
         if best is not None and att.edge:
             att.escalations.append("random-seed fallback not tried: the seed's finer collocation presses against "
-                                   "det Ψ = 0, and an extremal is known")
+                                   "the chart's edge, and an extremal is known")
             return
         if best is not None and seed.cost is not None and seed.cost > best * (1 + self._margin) + 1e-12:
             att.escalations.append(f"random-seed fallback not tried: the seed's cost {seed.cost:.6g} exceeds the "
@@ -259,7 +259,7 @@ class Search:
                 continue  # it led to an extremal as cheap as itself
             if (s.boundary or a.edge) and s.cost < best.cost * (1 - 1e-6):
                 flags.add("cheaper-at-singularity")
-                record.append({"seed": s.label, "cost": s.cost, "where": "det Ψ = 0"})
+                record.append({"seed": s.label, "cost": s.cost, "where": "chart's edge"})
             elif s.cost < best.cost / (1 + self._margin):
                 flags.add("cheaper-seed-unresolved")
                 record.append({"seed": s.label, "cost": s.cost, "where": "interior"})

@@ -48,7 +48,7 @@ class Seed:
 
     ``cost`` is the seed method's own value of the cost (the collocation NLP's),
     ``refine`` a callable giving a better seed of the same origin (or None).
-    ``boundary`` is True for a collocation minimum pressed against det Ψ = 0 (the
+    ``boundary`` is True for a collocation minimum pressed against the chart's edge (det Ψ = 0 or a pole, the
     chart's edge, see :func:`collocation_seeds`).
     """
 
@@ -317,7 +317,7 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
                           index=i, refine=refine, boundary=on_boundary(dsol)))
     edge = sum(s is not None and s.boundary for s in seeds)
     note = (f"collocation seeds (LG3, {intervals} intervals, IPOPT tol {tol:g}, {count} start(s), "
-            f"{sum(s is not None for s in seeds)} converged" + (f", {edge} at det Ψ = 0" if edge else "") + ")")
+            f"{sum(s is not None for s in seeds)} converged" + (f", {edge} at the chart's edge" if edge else "") + ")")
     return seeds, note
 
 
@@ -326,7 +326,7 @@ BOUNDARY_SLACK = 2.0
 
 
 def on_boundary(dsol) -> bool:
-    """The collocation minimum presses against the chart's edge det Ψ = 0 (its margin constraint is active)."""
+    """The collocation minimum presses against the chart's edge (its margin constraint is active)."""
     slack = dsol.info.get("chart_slack")
     return slack is not None and slack < BOUNDARY_SLACK
 
