@@ -167,8 +167,8 @@ def markdown(rows) -> str:
         lines.append(f"| **all** | {tot['draws']} | | | | | | | {100 * tot['ok'] / tot['draws']:.1f} % | |")
     lines += ["", "A hit: equal to the reference to 1e-6 relative; better: lower than the reference by more "
               "(the direct multistart missed the minimum); a miss: higher (flagged: the Solution carried a flag); "
-              "a failure: no verified extremal.  Reference at the chart's edge: the best direct motion inside the chart "
-              "presses against its edge (see the module docstring).", "", machine()]
+              "a failure: no verified extremal.  Reference at the chart's edge: the best direct motion inside the "
+              "chart presses against its edge (see the module docstring).", "", machine()]
     return "\n".join(lines)
 
 

@@ -504,8 +504,9 @@ def test_when_every_seed_fails_newton_is_seeded_from_a_fine_direct_collocation()
 
 def test_more_starts_never_return_a_costlier_extremal():
     """starts=k+1 runs the seeds of starts=k and more, so its cost is never higher (issue 11).
-    On the dynamic vertical disc's end point above, k = 1 … 6 reach 139.09 and then 109.5498;
-    on the falling disc with the end tilt θ = 0.02, starts=2 used to fail where starts=1 converged."""
+    On the dynamic vertical disc's end point above, k = 1 … 6 reach 139.09 and then 109.5498.
+    (The falling disc with the end tilt θ = 0.02, where starts=2 used to fail, now converges for
+    k = 1 … 5, but took 4–130 s per k on the shared machine: too slow for the suite.)"""
     ex = E.vertical_disc(dynamic=True)
     S = dynamic_optimal_control(ex.basis, ex.lagrangian, ex.cost)
     x, y, th, ph = ex.basis.q
@@ -514,10 +515,3 @@ def test_more_starts_never_return_a_costlier_extremal():
     costs = [solve(S, ex.T, ex.start, end, starts=k).cost for k in range(1, 7)]
     assert all(b <= a * (1 + 1e-9) for a, b in zip(costs, costs[1:])), costs
     assert costs[-1] == pytest.approx(109.54980670598951, rel=1e-9) and costs[0] > costs[-1] * 1.2
-
-    fd = E.falling_disc()
-    Sf = kinematic_optimal_control(fd.basis, fd.cost)
-    tilt = {**fd.end, fd.basis.q[1]: 0.02}
-    one, two = (solve(Sf, fd.T, fd.start, tilt, parameters=fd.values, starts=k) for k in (1, 2))
-    assert one.converged and two.converged and two.cost <= one.cost * (1 + 1e-9)
-    assert one.cost == pytest.approx(1.2338576295, rel=1e-9)

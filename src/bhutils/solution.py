@@ -49,8 +49,8 @@ FLAGS = {
     "cheaper-seed-unresolved": "a direct (collocation) seed clearly cheaper than this extremal led Newton to no "
                                "extremal, so a cheaper one may exist (info['cheaper_seeds']); pass a larger "
                                "starts=, a guess, or compare with method='direct'",
-    "cheaper-at-singularity": "the direct method finds cheaper motions that press against the chart's edge (det Ψ = 0 or "
-                              "a pole of Ψ or Φ), where "
+    "cheaper-at-singularity": "the direct method finds cheaper motions that press against the chart's edge "
+                              "(det Ψ = 0 or a pole of Ψ or Φ), where "
                               "these coordinates and the necessary conditions break down (info['cheaper_seeds']): "
                               "the infimum may not be attained inside the chart, and this is the cheapest "
                               "extremal found there; if that edge is only a chart artefact, solve in other "

@@ -170,10 +170,12 @@ def explain(tp, search) -> str:
     if edge:
         costs = [s.cost for s in (a.origin if a.origin is not None else a.seed for a in edge) if s.cost is not None]
         low = f" (cost down to {min(costs):.6g})" if costs else ""
-        causes.append(f"{len(edge)} of {len(attempts)} collocation seeds press against the chart's edge (det Ψ = 0 or a pole of Ψ or Φ){low}, where these coordinates and the necessary conditions break down: the "
+        causes.append(f"{len(edge)} of {len(attempts)} collocation seeds press against the chart's edge "
+                      f"(det Ψ = 0 or a pole of Ψ or Φ){low}, where these coordinates and the necessary "
+                      "conditions break down: the "
                       "cheapest motions approach the chart's edge, and the minimum may not be attained inside it. "
-                      "Solve with method='direct' (solve_direct(chart=True) keeps the motion inside), or use "
-                      "coordinates regular along the motion")
+                      "Solve it with bhutils.direct.solve_direct(..., chart=True), which keeps the motion inside, "
+                      "or use coordinates regular along the motion")
     if any("verification failed" in r for r in reasons):
         causes.append("Newton converged but the independent verification rejected it: pass segments= a larger "
                       "number (shorter segments) or a smaller tol")

@@ -8,14 +8,16 @@
    whose Newton run fails escalates: its own finer version (a 4× finer
    collocation), and, after every seed has run, the random seed of the same
    index with endpoint continuation (the slow step, spent only when no
-   extremal is known or the failed seed was cheaper than the best one).  A seed that reproduces an earlier collocation minimum is not
-   refined again, and a collocation seed whose cost exceeds the best extremal
-   found so far by more than the collocation's observed error (at least 10 %)
-   is recorded but not refined: a local minimum of the coarse NLP that much
-   costlier cannot hold the cheapest extremal.  A collocation minimum pressed
-   against the chart's edge (det Ψ = 0 or a pole of Ψ or Φ, where the necessary conditions break
-   down) comes after every interior seed and is refined only if no extremal
-   has been found yet: Newton cannot converge to a motion on that edge.
+   extremal is known or the failed seed was cheaper than the best one).  A
+   seed that reproduces an earlier collocation minimum is not refined again,
+   and a collocation seed whose cost exceeds the best extremal found so far by
+   more than the collocation's observed error (at least 10 %) is recorded but
+   not refined: a local minimum of the coarse NLP that much costlier cannot
+   hold the cheapest extremal.  A collocation minimum pressed against the
+   chart's edge (det Ψ = 0 or a pole of Ψ or Φ, where the necessary
+   conditions break down) comes after every interior seed and is refined only
+   if no extremal has been found yet: Newton cannot converge to a motion on
+   that edge.
 2. **Verify** (:meth:`Search.result`).  Converged attempts are verified
    cheapest first (:mod:`.verification`), a failure escalating to twice the
    segments and steps; the first that passes is the result.  The costlier
@@ -102,7 +104,8 @@ class Search:
 
         The fallback is the slow escalation; it runs after all seeds so that it is spent only
         where it can change the answer: when no extremal is known yet, or for a failed seed
-        cheaper than the best extremal whose finer collocation did not press against the chart's edge.
+        cheaper than the best extremal whose finer collocation did not press against the
+        chart's edge.
         """
         pending = [i for i in (self.run(seed, c) for seed, c in seeds) if i is not None]
         for i in pending:
@@ -128,9 +131,9 @@ class Search:
             return None
         best = self._best_cost()
         if seed.boundary and best is not None:
-            self.attempts.append(Attempt(seed=seed, V=np.zeros((tp.n, 1)), M=0, K=0, ok=False,
-                                         strategy=f"not refined: its collocation minimum ({seed.cost:.6g}) presses "
-                                                  "against the chart's edge, where the necessary conditions break down"))
+            why = (f"not refined: its collocation minimum ({seed.cost:.6g}) presses against the chart's edge, "
+                   "where the necessary conditions break down")
+            self.attempts.append(Attempt(seed=seed, V=np.zeros((tp.n, 1)), M=0, K=0, ok=False, strategy=why))
             self._report(None, "not refined (collocation minimum at the chart's edge)")
             return None
         if seed.kind == "collocation" and seed.cost is not None and best is not None and \
