@@ -76,7 +76,7 @@ def n_coordinates(family: str, size: int) -> int:
     return {"arm": size, "heisenberg": 2 * size + 1, "chained": size}[family]
 
 
-def worker(family: str, size: int, solve_too: bool, runs: int) -> dict:
+def worker(family: str, size: int, solve_too: bool, runs: int, direct_too: bool = True) -> dict:
     """Measure one size in this process; returns a JSON-able dict."""
     out: dict = {"family": family, "size": size, "n": n_coordinates(family, size)}
     t0 = time.perf_counter()
@@ -121,7 +121,11 @@ def worker(family: str, size: int, solve_too: bool, runs: int) -> dict:
         times.append(time.perf_counter() - t0)
     out["warm_solve"] = statistics.median(times)
     _emit(out)
-    out.update(direct_column(ex, sol, runs))
+    if baseline_problem(family, size, ex) is not None:
+        out.update(baseline_column(family, size, ex, sol.cost, runs))
+        _emit(out)
+    if direct_too:
+        out.update(direct_column(ex, sol, runs))
     return out
 
 
@@ -153,18 +157,105 @@ def direct_column(ex, indirect, runs: int) -> dict:
     return {"direct_note": f"no grid N ≤ {DIRECT_GRIDS[-1]} within {REL:g} of the indirect cost"}
 
 
+def baseline_problem(family: str, size: int, ex):
+    """The family's problem typed into CasADi (no sympy, no bhutils), as ``opti_baseline.Problem``.
+
+    The user's strong baseline of issue 16 (``benchmarks/opti_baseline.py``): the equations
+    written from the model, LG3 collocation built once, expanded, solved by fatrop.
+    """
+    import casadi as ca
+    from opti_baseline import Problem
+
+    def half_sq(x, w):
+        return 0.5 * ca.sumsqr(w)
+
+    names = [str(s) for s in ex.basis.q]
+    if family == "heisenberg":
+        k = size
+
+        def f(x, w):  # ẋ_i = v_i, ẏ_i = w_i, ż = Σ (y_i ẋ_i − x_i ẏ_i)
+            return ca.vertcat(w, ca.dot(x[k:2 * k], w[:k]) - ca.dot(x[:k], w[k:]))
+
+        start = tuple(float(ex.start[q]) for q in ex.basis.q)
+        end = tuple(float(ex.end[q]) for q in ex.basis.q)
+        return Problem(f"heisenberg{k}", ex.name, tuple(names), tuple(f"w{i}" for i in range(2 * k)), f, half_sq,
+                       start, end, grid=0, T=float(ex.T))
+    if family == "arm":
+        k = size
+        q, qd = ca.SX.sym("q", k), ca.SX.sym("qd", k)
+        phi, phid = ca.cumsum(q), ca.cumsum(qd)
+        L = 0
+        for j in range(k):
+            for l in range(k):
+                L += 0.5 * (k - max(j, l)) * ca.cos(phi[j] - phi[l]) * phid[j] * phid[l]
+        p_ = ca.gradient(L, qd)
+        Mq = ca.jacobian(p_, qd)
+        h = ca.mtimes(ca.jacobian(p_, q), qd) - ca.gradient(L, q)
+        Q = ca.SX.sym("Q", k)
+        acc = ca.Function("acc", [q, qd, Q], [ca.solve(Mq, Q - h)])
+
+        def f(x, w):  # (q, q̇): q̈ = M(q)⁻¹ (Q − h(q, q̇))
+            return ca.vertcat(x[k:], acc(x[:k], x[k:], w))
+
+        start = tuple(float(ex.start[c]) for c in ex.basis.q) + (0.0,) * k
+        end = tuple(float(ex.end[c]) for c in ex.basis.q) + (0.0,) * k
+        return Problem(f"arm{k}", ex.name, tuple(names + [f"{c}dot" for c in names]),
+                       tuple(f"Q{i}" for i in range(k)), f, half_sq, start, end, grid=0, T=float(ex.T),
+                       kinematics=lambda q_, qd_: qd_, nq=k)
+    return None
+
+
+#: Grids the strong baseline scans for the smallest one within REL of the indirect cost.
+BASELINE_GRIDS = (2, 3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32, 48, 64)
+
+
+def baseline_column(family: str, size: int, ex, ref: float, runs: int) -> dict:
+    """The strong CasADi baseline (fatrop, LG3) on the smallest grid within REL of the indirect cost.
+
+    Build time is not counted (the NLP is built once and reused, as a user would); the time is
+    the median of ``runs`` solves from the default guess.
+    """
+    sys.path.insert(0, HERE)
+    from opti_baseline import Baseline
+
+    p = baseline_problem(family, size, ex)
+    if p is None:
+        return {}
+    last = None
+    for N in BASELINE_GRIDS:
+        try:
+            b = Baseline(p, N)
+            cost, _, ok = b.solve(p.start, p.end)
+        except Exception as exc:  # noqa: BLE001 - a grid that fails is a result
+            last = f"{type(exc).__name__}: {exc}"[:200]
+            continue
+        last = f"N = {N}: cost {cost:.10g} (ok={ok})"
+        if ok and abs(cost - ref) <= REL * abs(ref):
+            times = []
+            for _ in range(runs):
+                t0 = time.perf_counter()
+                cost_i, _, ok_i = b.solve(p.start, p.end)
+                times.append(time.perf_counter() - t0)
+            return {"baseline": statistics.median(times), "baseline_N": N, "baseline_cost": cost,
+                    "baseline_check": abs(cost - ref) / abs(ref)}
+    return {"baseline_note": f"fatrop LG3: no grid N ≤ {BASELINE_GRIDS[-1]} within {REL:g} ({last})"}
+
+
 def _emit(out: dict) -> None:
     """Print the partial result, so that a size stopped by the timeout still reports what it finished."""
     print("PARTIAL " + json.dumps(out), flush=True)
 
 
-def run_size(family: str, size: int, solve_too: bool, runs: int, timeout: float, src: str) -> dict:
+def run_size(family: str, size: int, solve_too: bool, runs: int, timeout: float, src: str,
+             direct_too: bool = True) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
     env.setdefault("BHUTILS_CACHE", tempfile.mkdtemp(prefix="bhutils-scaling-"))
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", family, str(size), "--runs", str(runs)]
     if not solve_too:
         cmd.append("--no-solve")
+    if not direct_too:
+        cmd.append("--no-direct")
     error = None
     t0 = time.perf_counter()
     try:
@@ -273,6 +364,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", type=int, nargs="*", help="sizes of the family (default: its standard list)")
     ap.add_argument("--quick", action="store_true", help="a few sizes per family")
     ap.add_argument("--no-solve", action="store_true", help="derive and compile only")
+    ap.add_argument("--no-direct", action="store_true", help="skip bhutils' own direct method (the strong baseline still runs)")
     ap.add_argument("--solve-up-to", type=int, help="attempt the solves up to this size (default per family)")
     ap.add_argument("--runs", type=int, default=3, help="warm calls whose median is reported (default 3)")
     ap.add_argument("--timeout", type=float, default=600.0,
@@ -292,7 +384,7 @@ def main(argv=None) -> int:
         return 0
 
     if args.worker:
-        res = worker(args.worker[0], int(args.worker[1]), not args.no_solve, args.runs)
+        res = worker(args.worker[0], int(args.worker[1]), not args.no_solve, args.runs, not args.no_direct)
         print("RESULT " + json.dumps(res), flush=True)
         return 0
 
@@ -310,7 +402,7 @@ def main(argv=None) -> int:
         for size in sizes:
             solve_this = not args.no_solve and size <= solve_max
             timeout = max(args.timeout, 2400.0) if family == "arm" and solve_this and size >= 4 else args.timeout
-            r = run_size(family, size, solve_this, args.runs, timeout, os.path.abspath(args.src))
+            r = run_size(family, size, solve_this, args.runs, timeout, os.path.abspath(args.src), not args.no_direct)
             print(f"{family} {size}: " + json.dumps(r), file=sys.stderr, flush=True)
             rows.append(r)
         results[family] = rows

@@ -553,8 +553,14 @@ class _Transcription:
         f0, Jw = self._f_aff_map(Xc)
         f0 = np.array(f0)
         Jw = np.array(Jw).reshape(self.nx, K, self.nw).transpose(1, 0, 2)  # (K, nx, nw)
-        # Minimum-norm least squares at every point at once (a batched pseudo-inverse).
-        W = (np.linalg.pinv(Jw) @ (dXc - f0).T[:, :, None])[:, :, 0].T
+        rhs = (dXc - f0).T  # (K, nx)
+        if self.nx * self.nw < 400:
+            # Minimum-norm least squares at every point at once (a batched pseudo-inverse).
+            W = (np.linalg.pinv(Jw) @ rhs[:, :, None])[:, :, 0].T
+        else:
+            # The same minimum-norm solutions point by point: a batched pinv forms every full
+            # pseudo-inverse (65 × 64 for the 65-coordinate Heisenberg system: 0.9 s a call).
+            W = np.stack([np.linalg.lstsq(Jw[i], rhs[i], rcond=None)[0] for i in range(K)], axis=1)
         Xb[:, 0], Xb[:, -1] = self.x0, self.xT
         return np.concatenate([Xb.ravel("F"), Xc.ravel("F"), W.ravel("F")])
 

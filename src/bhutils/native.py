@@ -45,7 +45,19 @@ __all__ = ["native", "native_many", "NativeFunction", "VMFunction", "status", "c
 
 _LOCK = threading.RLock()
 _STATE: dict = {"backend": None, "reason": ""}
-_CFLAGS = ("-O2", "-shared", "-fPIC")
+_CFLAGS = ("-shared", "-fPIC")
+#: Optimisation level by the size of the generated C (characters): GCC's optimisers grow faster than
+#: linearly on the long straight-line functions CasADi writes, so a large system is compiled at a
+#: lower level.  The 6-link arm's 1.4 MB library (measured on a loaded 2-core machine): -O0 5 s,
+#: -Og 12 s, -O1 21 s, -O2 minutes; its RK8 step with transition matrices runs 4× faster at -Og
+#: than at -O0 and as fast as at -O1.
+_OPT_LEVELS = ((300_000, "-O2"), (4_000_000, "-Og"), (float("inf"), "-O0"))
+
+
+def _cflags(source: str) -> tuple[str, ...]:
+    """The compiler flags for one generated source: :data:`_CFLAGS` and the level of :data:`_OPT_LEVELS`."""
+    level = next(o for limit, o in _OPT_LEVELS if len(source) <= limit)
+    return (level, *_CFLAGS)
 
 
 def _private(d: str) -> str | None:
@@ -317,7 +329,8 @@ def _build(fns, name: str) -> str:
         cg.add(fn)
     source = cg.dump()
     cc = _compiler()
-    key = hashlib.sha256("\0".join([source, ca.__version__, " ".join(cc), " ".join(_CFLAGS)]).encode()).hexdigest()
+    flags = _cflags(source)
+    key = hashlib.sha256("\0".join([source, ca.__version__, " ".join(cc), " ".join(flags)]).encode()).hexdigest()
     d = cache_dir()
     lib = os.path.join(d, f"{name}-{key[:20]}.so")
     if os.path.exists(lib):
@@ -336,7 +349,7 @@ def _build(fns, name: str) -> str:
     tmp = src[:-2] + ".so"
     side_tmp = src[:-2] + ".sha256"
     try:
-        proc = subprocess.run([*cc, *_CFLAGS, "-o", tmp, src, "-lm"], capture_output=True, text=True)
+        proc = subprocess.run([*cc, *flags, "-o", tmp, src, "-lm"], capture_output=True, text=True)
         if proc.returncode != 0:
             raise OSError(f"{' '.join(cc)} failed: {proc.stderr.strip()[:500]}")
         os.chmod(tmp, 0o700)
@@ -377,7 +390,8 @@ def native_many(fns, name: str) -> list:
     except (OSError, AttributeError, subprocess.SubprocessError) as exc:
         _STATE.update(backend="casadi-vm", reason=f"no native code: {exc}")
         return [VMFunction(_vm_version(f)) for f in fns]
-    _STATE.update(backend="native", reason=f"compiled with {' '.join(_compiler())} {' '.join(_CFLAGS)}")
+    _STATE.update(backend="native", reason=f"compiled with {' '.join(_compiler())} {' '.join(_CFLAGS)} "
+                                           f"(-O2; -Og, -O0 for sources over {_OPT_LEVELS[0][0]}, {_OPT_LEVELS[1][0]} characters)")
     return out
 
 

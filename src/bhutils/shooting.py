@@ -28,7 +28,7 @@ import numpy as np
 
 from .native import native_many
 
-__all__ = ["PointKernels", "SegmentKernels", "rk8_tableau"]
+__all__ = ["PointKernels", "SegmentKernels", "build_library", "rk8_tableau"]
 
 
 def rk8_tableau() -> tuple[np.ndarray, np.ndarray]:
@@ -64,40 +64,101 @@ def _stages(A, fn, x, p, h, n, Phi=None):
     return ks, Ks
 
 
+#: Chunk sizes of the segment maps: M segments are advanced by maps over 16, 4 and 1 segments, so
+#: one compiled library serves every number of segments (the mesh refinement doubles M).
+SEGMENT_CHUNKS = (16, 4, 1)
+#: Chunk sizes of the point-wise maps: a grid of any size wastes at most 7 evaluations.
+POINT_CHUNKS = (64, 8)
+
+
+def _chunks(M: int, sizes=SEGMENT_CHUNKS) -> list[tuple[int, int]]:
+    """(chunk size, first segment) covering M segments exactly, largest chunks first."""
+    out, i = [], 0
+    for C in sizes:
+        while M - i >= C:
+            out.append((C, i))
+            i += C
+    return out
+
+
+def build_library(core) -> dict:
+    """Every kernel of a system (a :class:`bhutils.bvp.model.Model`), compiled into one native library.
+
+    One RK8 step without and with its transition matrix, mapped over
+    :data:`SEGMENT_CHUNKS` segments, and the point-wise maps of
+    :class:`PointKernels`.  The system's functions (for a mass-matrix system
+    its mass matrix, right-hand side and their derivatives, the bulk of the
+    code) appear once in the library, however many maps call them, and the
+    library does not depend on the number of segments: a system is compiled
+    once, not once per mesh.
+    """
+    import casadi as ca
+
+    n, npar = core.n, core.p.shape[0]
+    A, B = rk8_tableau()
+    fj = core.FaugJ  # ([f; C], ∂f/∂x); for a mass-matrix system ∂f/∂x by the implicit function theorem
+    x, p, h = ca.MX.sym("x", n), ca.MX.sym("p", npar), ca.MX.sym("h")
+    Phi = ca.MX.sym("Phi", n, n)
+    used = [i for i in range(len(B)) if B[i] != 0.0]
+    ks, Ks = _stages(A, fj, x, p, h, n, Phi)
+    xn = x + h * sum(B[i] * ks[i][:n] for i in used)
+    cn = h * sum(B[i] * ks[i][n] for i in used)
+    Pn = Phi + h * sum(B[i] * Ks[i] for i in used)
+    stepjac = ca.Function("bh_stepjac", [x, Phi, p, h], [xn, cn, Pn])
+    # The state-only step, built separately so that it carries no matrix arithmetic.
+    ks, _ = _stages(A, core.Faug, x, p, h, n)
+    step = ca.Function("bh_step", [x, p, h], [x + h * sum(B[i] * ks[i][:n] for i in used),
+                                              h * sum(B[i] * ks[i][n] for i in used)])
+    names, fns = [], []
+    for C in SEGMENT_CHUNKS:
+        names += [("step", C), ("stepjac", C)]
+        fns += [step.map(f"bh_step_m{C}", "serial", C, [1, 2], []),
+                stepjac.map(f"bh_stepjac_m{C}", "serial", C, [2, 3], [])]
+    ps = core.sym.sym("p", npar)
+    ya = core.sym.sym("y", n + 1)  # the states and the running cost, as the verification integrates them
+    names.append(("faug_y", 1))
+    fns.append(ca.Function("bh_faug_y", [ya, ps], [core.Faug(ya[:n], ps)]))
+    for C in POINT_CHUNKS:
+        names += [("fj", C), ("fdf", C), ("out", C)]
+        fns += [core.FJ.map(f"bh_fj_c{C}", "serial", C, [1], []),
+                core.FdF.map(f"bh_fdf_c{C}", "serial", C, [1], []),
+                core.out.map(f"bh_out_c{C}", "serial", C, [1], [])]
+    return dict(zip(names, native_many(fns, f"bh_n{n}")))
+
+
 class SegmentKernels:
     """One RK8 step of every one of ``M`` shooting segments of a system (a :class:`bhutils.bvp.model.Model`).
 
-    ``step`` and ``stepjac`` advance all segments by one step, without and with
-    the transition matrix; ``backend`` is "native" or "casadi-vm".
+    The steps are the library's maps over chunks of segments
+    (:data:`SEGMENT_CHUNKS`); ``backend`` is "native" or "casadi-vm".
     """
 
     def __init__(self, core, M: int):
-        import casadi as ca
-
-        n, npar = core.n, core.p.shape[0]
+        n = core.n
         self.n, self.M = n, int(M)
-        A, B = rk8_tableau()
-        xs, ps = core.sym.sym("x", n), core.sym.sym("p", npar)
-        fa = core.Faug(xs, ps)
-        fj = ca.Function("fj", [xs, ps], [fa, ca.jacobian(fa[:n], xs)])
-
-        x, p, h = ca.MX.sym("x", n), ca.MX.sym("p", npar), ca.MX.sym("h")
-        Phi = ca.MX.sym("Phi", n, n)
-        used = [i for i in range(len(B)) if B[i] != 0.0]
-        ks, Ks = _stages(A, fj, x, p, h, n, Phi)
-        xn = x + h * sum(B[i] * ks[i][:n] for i in used)
-        cn = h * sum(B[i] * ks[i][n] for i in used)
-        Pn = Phi + h * sum(B[i] * Ks[i] for i in used)
-        stepjac = ca.Function("bh_stepjac", [x, Phi, p, h], [xn, cn, Pn])
-        # The state-only step, built separately so that it carries no matrix arithmetic.
-        ks, _ = _stages(A, core.Faug, x, p, h, n)
-        step = ca.Function("bh_step", [x, p, h], [x + h * sum(B[i] * ks[i][:n] for i in used),
-                                                  h * sum(B[i] * ks[i][n] for i in used)])
-        self.step, self.stepjac = native_many(
-            [step.map("bh_step_m", "serial", self.M, [1, 2], []),
-             stepjac.map("bh_stepjac_m", "serial", self.M, [2, 3], [])], f"bh_seg_n{n}_m{self.M}")
-        self.backend = self.step.backend
+        lib = core.library
+        self._plan = [(lib[("step", C)], lib[("stepjac", C)], i, C) for C, i in _chunks(self.M)]
+        self.backend = lib[("step", SEGMENT_CHUNKS[0])].backend
         self._eye = np.tile(np.eye(n), (1, self.M))
+
+    def step(self, X, p, h):
+        """One step of every segment: (states n × M, step costs 1 × M)."""
+        if len(self._plan) == 1:
+            return self._plan[0][0](X, p, h)
+        Xn, c = np.empty_like(X), np.empty((1, self.M))
+        for fn, _, i, C in self._plan:
+            Xn[:, i:i + C], c[:, i:i + C] = fn(X[:, i:i + C], p, h)
+        return Xn, c
+
+    def stepjac(self, X, P, p, h):
+        """One step with the transition matrices P (n × n·M, side by side): (states, costs, matrices)."""
+        if len(self._plan) == 1:
+            return self._plan[0][1](X, P, p, h)
+        n = self.n
+        Xn, c, Pn = np.empty_like(X), np.empty((1, self.M)), np.empty_like(P)
+        for _, fn, i, C in self._plan:
+            Xn[:, i:i + C], c[:, i:i + C], Pn[:, i * n:(i + C) * n] = fn(X[:, i:i + C], P[:, i * n:(i + C) * n], p, h)
+        return Xn, c, Pn
 
     # ------------------------------------------------------------------ segments
     def propagate(self, V: np.ndarray, p: np.ndarray, h: float, K: int, jac: bool = False):
@@ -129,7 +190,6 @@ class SegmentKernels:
         return out, c
 
 
-
 class PointKernels:
     """Point-wise functions of a system (a :class:`bhutils.bvp.model.Model`): [f; C] at one state, and chunked maps.
 
@@ -138,24 +198,12 @@ class PointKernels:
     (∂f/∂x) f, or the controls and cost at many states.
     """
 
-    CHUNKS = (64, 8)
+    CHUNKS = POINT_CHUNKS
 
     def __init__(self, core):
-        import casadi as ca
-
-        n, npar = core.n, core.p.shape[0]
-        ps = core.sym.sym("p", npar)
-        ya = core.sym.sym("y", n + 1)  # the states and the running cost, as the verification integrates them
-        fns = [ca.Function("bh_faug_y", [ya, ps], [core.Faug(ya[:n], ps)])]
-        # Each map in a large and a small chunk, so a grid of any size wastes at most 7 evaluations.
-        for C in self.CHUNKS:
-            fns += [core.FJ.map(f"bh_fj_c{C}", "serial", C, [1], []),
-                    core.FdF.map(f"bh_fdf_c{C}", "serial", C, [1], []),
-                    core.out.map(f"bh_out_c{C}", "serial", C, [1], [])]
-        compiled = native_many(fns, f"bh_pt_n{n}")
-        self._faug_y = compiled[0]
-        self._maps = {C: dict(zip(("fj", "fdf", "out"), compiled[1 + 3 * i : 4 + 3 * i]))
-                      for i, C in enumerate(self.CHUNKS)}
+        lib = core.library
+        self._faug_y = lib[("faug_y", 1)]
+        self._maps = {C: {w: lib[(w, C)] for w in ("fj", "fdf", "out")} for C in self.CHUNKS}
         self.backend = self._faug_y.backend
 
     def ode_rhs(self, p: np.ndarray) -> Callable:

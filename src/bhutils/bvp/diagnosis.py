@@ -71,6 +71,11 @@ def bracket_rank(basis, parameters: dict | None = None, depth: int | None = None
     n = basis.n
     subs = {p: v for p, v in (parameters or {}).items()}
     fields = [basis.Phi[:, I].subs(subs) for I in basis.free]
+    if n > 8:
+        try:
+            return _bracket_rank_numeric(q, fields, depth, samples)
+        except NameError:  # a symbol other than the coordinates (an unset parameter): the symbolic path
+            pass
     layer, allf = list(fields), list(fields)
     rng = random.Random(3)
     points = [{c: rng.uniform(0.2, 1.1) for c in q} for _ in range(samples)]
@@ -102,6 +107,77 @@ def bracket_rank(basis, parameters: dict | None = None, depth: int | None = None
             break
         allf += new
         layer = new
+        r = r2
+    return r
+
+
+def _bracket_rank_numeric(q, fields, depth, samples) -> int:
+    """:func:`bracket_rank` for large bases: the brackets built in CasADi, evaluated in double precision.
+
+    The same brackets, sample points and rank test as the symbolic version; each field's
+    Jacobian is formed once (sparse, by CasADi's AD) instead of once per bracket by sympy, and
+    a bracket is dropped as zero when it vanishes at every sample point.  For the generalised
+    Heisenberg system with 65 coordinates the symbolic version took over 120 s (4096 brackets,
+    two sympy Jacobians of 65 × 65 each), this one a fraction of a second.
+    """
+    import random
+
+    import casadi as ca
+
+    from ..casadi_bridge import to_casadi
+
+    n = len(q)
+    rng = random.Random(3)
+    points = [[rng.uniform(0.2, 1.1) for _ in q] for _ in range(samples)]
+    x = ca.SX.sym("q", n)
+    layer = [to_casadi(list(F), [q], "field")(x) for F in fields]
+    base = list(layer)
+    jac = {}
+
+    def J(i, F):
+        if i not in jac:
+            jac[i] = ca.jacobian(F, x)
+        return jac[i]
+
+    def values(vs):
+        f = ca.Function("brackets", [x], [ca.horzcat(*vs)])
+        return [np.array(f(pt), dtype=float) for pt in points]
+
+    def rank(mats):
+        best = 0
+        for A in mats:
+            if np.all(np.isfinite(A)):
+                best = max(best, int(np.linalg.matrix_rank(A, tol=1e-9 * max(1.0, np.abs(A).max()))))
+        return best
+
+    allv = values(base)
+    r = rank(allv)
+    layer_ids = list(range(len(base)))
+    exprs = {i: F for i, F in enumerate(base)}
+    for _ in range(depth or n):
+        if r == n:
+            break
+        new = []
+        for a, X in enumerate(base):
+            for b in layer_ids:
+                Y = exprs[b]
+                new.append(ca.mtimes(J(b, Y), X) - ca.mtimes(J(a, X), Y))
+        if not new:
+            break
+        vals = values(new)
+        scale = max(1.0, max(float(np.abs(A).max()) for A in allv))
+        keep = [j for j in range(len(new)) if any(np.abs(V[:, j]).max() > 1e-12 * scale for V in vals)]
+        if not keep:
+            break
+        merged = [np.hstack([A, V[:, keep]]) for A, V in zip(allv, vals)]
+        r2 = rank(merged)
+        if r2 == r:
+            break
+        allv = merged
+        start = len(exprs)
+        for j, idx in enumerate(keep):
+            exprs[start + j] = new[idx]
+        layer_ids = list(range(start, start + len(keep)))
         r = r2
     return r
 

@@ -26,7 +26,7 @@ import numpy as np
 import sympy as sp
 
 from ..errors import SymbolError
-from ..shooting import PointKernels, SegmentKernels
+from ..shooting import PointKernels, SegmentKernels, build_library
 from ..system import FirstOrderSystem
 from ..validation import boundary_values, check_horizon, parameter_values
 
@@ -74,6 +74,7 @@ class Model:
             f = to_casadi(list(system.rhs), args, "rhs")(x, p)
             z = ca.SX(0, 1)
             alg = []
+            jac_f = None
         else:
             # The mass matrix is factorised numerically at every evaluation (a QR linear-solver node):
             # a symbolic solve of a large matrix makes expressions too big to compile.
@@ -81,12 +82,22 @@ class Model:
             x = ca.MX.sym("x", n)
             p = ca.MX.sym("p", npar)
             k = system.mass.shape[0]
-            Mf = to_casadi(list(system.mass), args, "mass")(x, p)
-            rf = to_casadi(list(system.rhs), args, "r")(x, p)
-            Mm = ca.reshape(Mf, k, k).T  # sympy lists row by row
-            y = ca.solve(Mm, rf, "qr")
+            xs, ps, ys = ca.SX.sym("x", n), ca.SX.sym("p", npar), ca.SX.sym("y", k)
+            # The mass matrix with its zeros structural (sympy lists it row by row): the QR
+            # factorisation then works on its nonzeros only (173 of 42² for the 6-link arm).
+            Ms = ca.sparsify(ca.reshape(to_casadi(list(system.mass), args, "mass")(xs, ps), k, k).T)
+            mass_fn = ca.Function("mass", [xs, ps], [Ms])
+            r_fn = to_casadi(list(system.rhs), args, "r")
+            Mm = mass_fn(x, p)
+            y = ca.solve(Mm, r_fn(x, p), "qr")
             f, z = y[:n], y[n:]
             alg = list(system.algebraic)
+            # ∂y/∂x from the implicit function theorem, M ∂y/∂x = ∂(r − M ŷ)/∂x at ŷ = y, with the
+            # sparse Jacobian of the residual built in SX.  CasADi's own MX Jacobian of the solve
+            # differentiates the mass and rhs functions in forward mode with n dense directions,
+            # which for the 6-link arm is 8.6 MB of C (minutes of compilation) against 1.3 MB.
+            dres = ca.Function("dres", [xs, ys, ps], [ca.jacobian(r_fn(xs, ps) - ca.mtimes(Ms, ys), xs)])
+            jac_f = ca.solve(Mm, dres(x, y, p), "qr")[:n, :]
         cost = system.cost
         zero = self.sym.zeros(1, 1)
         c = (to_casadi([sp.sympify(cost)], [states + alg, params], "cost")(ca.vertcat(x, z), p)
@@ -100,7 +111,9 @@ class Model:
         self.control_names = tuple(names)
         self.p = p
         self.Faug = ca.Function("Faug", [x, p], [ca.vertcat(f, c)])
-        Jf = ca.jacobian(f, x)
+        Jf = ca.jacobian(f, x) if jac_f is None else jac_f
+        #: ([f; C], ∂f/∂x): what a Runge–Kutta stage with its variational equation needs.
+        self.FaugJ = ca.Function("FaugJ", [x, p], [ca.vertcat(f, c), Jf])
         self.FJ = ca.Function("FJ", [x, p], [f, Jf])
         self.FdF = ca.Function("FdF", [x, p], [f, ca.mtimes(Jf, f)])
         self.out = ca.Function("out", [x, p], [u, c])
@@ -150,6 +163,11 @@ class Model:
     def kernels(self, M: int) -> SegmentKernels:
         """The compiled shooting kernels for M segments (built once per M)."""
         return self._cached(("segments", int(M)), lambda: SegmentKernels(self, int(M)))
+
+    @property
+    def library(self) -> dict:
+        """Every compiled kernel of the system, one native library (built once; :func:`~bhutils.shooting.build_library`)."""
+        return self._cached("library", lambda: build_library(self))
 
     @property
     def points(self) -> PointKernels:

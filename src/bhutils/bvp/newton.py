@@ -96,19 +96,55 @@ def assemble_jacobian(Jseg, n, M, S, E, D0=None):
     return J
 
 
-def _full_step(J, r, V):
-    """LU if J is safely invertible, else a rank-revealing least-squares step: (δ, rank, unexplained)."""
+def sparse_jacobian(Jseg, n, M, S, E, D0=None):
+    """:func:`assemble_jacobian` as a ``scipy.sparse`` CSC matrix (block bidiagonal, (n·M)² · 2/M nonzeros)."""
+    import scipy.sparse as sps
+
+    R0 = start_rows(n, S, D0)
+    nS, nE = R0.shape[0], len(E)
+    rows = nS + n * (M - 1) + nE
+    # The blocks as coordinates: R0, then G_j and −I for each continuity block, then G_{M−1}[E].
+    ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    r_parts, c_parts, v_parts = [np.repeat(np.arange(nS), n)], [np.tile(np.arange(n), nS)], [R0.ravel()]
+    for j in range(M - 1):
+        r0 = nS + j * n
+        r_parts += [(r0 + ii).ravel(), r0 + np.arange(n)]
+        c_parts += [(j * n + jj).ravel(), (j + 1) * n + np.arange(n)]
+        v_parts += [Jseg[:, j * n:(j + 1) * n].ravel(), -np.ones(n)]
+    ei, ej = np.meshgrid(np.arange(nE), np.arange(n), indexing="ij")
+    r_parts.append((rows - nE + ei).ravel())
+    c_parts.append(((M - 1) * n + ej).ravel())
+    v_parts.append(Jseg[E, (M - 1) * n:].ravel())
+    return sps.csc_matrix((np.concatenate(v_parts), (np.concatenate(r_parts), np.concatenate(c_parts))),
+                          shape=(rows, n * M))
+
+
+def _full_step(J, r, V, Js=None):
+    """LU if J is safely invertible, else a rank-revealing least-squares step: (δ, rank, unexplained).
+
+    ``Js``, the same matrix in sparse form, is factorised by a sparse LU (SuperLU): the block
+    bidiagonal system of M segments costs O(M n³) instead of the dense O(M³ n³).  The
+    acceptance test is the same for either LU; a rejected step falls back to the dense
+    rank-revealing least squares.
+    """
     from scipy.linalg import lstsq
 
     rn = float(np.linalg.norm(r))
     try:
         with np.errstate(all="ignore"):
-            delta = np.linalg.solve(J, -r)
+            if Js is not None:
+                import scipy.sparse.linalg as spl
+
+                delta = spl.splu(Js).solve(-r)
+                Jd = Js
+            else:
+                delta = np.linalg.solve(J, -r)
+                Jd = J
         if np.all(np.isfinite(delta)):
-            lin = float(np.linalg.norm(J @ delta + r))
+            lin = float(np.linalg.norm(Jd @ delta + r))
             if lin <= 1e-10 * rn and np.max(np.abs(delta)) <= 1e6 * (1.0 + np.max(np.abs(V))):
                 return delta, J.shape[1], lin / rn
-    except np.linalg.LinAlgError:
+    except (np.linalg.LinAlgError, RuntimeError):  # RuntimeError: SuperLU's "factor is exactly singular"
         pass
     delta, _, rank, _ = lstsq(J, -r, cond=RCOND, lapack_driver="gelsy", check_finite=False)
     return delta, rank, float(np.linalg.norm(J @ delta + r)) / rn
@@ -242,7 +278,31 @@ def step(Jseg, r, V, n, M, S, E, D0=None):
     if factor.ok:
         return (*factor.step(r, V), None, factor)
     J = assemble_jacobian(Jseg, n, M, S, E, D0)
-    return (*_full_step(J, r, V), J, None)
+    Js = sparse_jacobian(Jseg, n, M, S, E, D0) if J.shape[0] == J.shape[1] else None
+    return (*_full_step(J, r, V, Js), J, None)
+
+
+def _lm_solver(J):
+    """``lam ↦ δ`` solving (JᵀJ + λ diag(JᵀJ)) δ = −Jᵀr for the dense J, through its sparse form.
+
+    JᵀJ of the block-bidiagonal shooting Jacobian is block tridiagonal: a sparse LU costs O(M n³)
+    where the dense normal equations cost O(M³ n³) (seconds per trial λ at 128 segments of 24 states).
+    """
+    import scipy.sparse as sps
+    import scipy.sparse.linalg as spl
+
+    Js = sps.csc_matrix(J)
+    JtJ = (Js.T @ Js).tocsc()
+    d = np.maximum(JtJ.diagonal(), 1e-12)
+
+    def solve(lam, g):
+        try:
+            out = spl.splu((JtJ + sps.diags(lam * d)).tocsc()).solve(-g)
+        except RuntimeError as exc:  # SuperLU: "factor is exactly singular"
+            raise np.linalg.LinAlgError(str(exc)) from None
+        return out
+
+    return solve
 
 
 def _chord(V, factor, evaluate, tol, polish, r=None):
@@ -379,13 +439,14 @@ def _newton_loop(V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n
             # Levenberg–Marquardt fallback on the same linearisation.
             if J is None:
                 J = assemble_jacobian(Jseg, n, M, S, E, D0)
-            JtJ = J.T @ J
+            lm = _lm_solver(J)
             g = J.T @ r
-            d = np.maximum(np.diag(JtJ), 1e-12)
             lam = 1e-3
             for _ in range(6):
                 try:
-                    dl = np.linalg.solve(JtJ + lam * np.diag(d), -g)
+                    dl = lm(lam, g)
+                    if not np.all(np.isfinite(dl)):
+                        raise np.linalg.LinAlgError("non-finite step")
                 except np.linalg.LinAlgError:
                     lam *= 10
                     continue
