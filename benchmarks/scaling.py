@@ -16,7 +16,12 @@ and is stopped after ``--timeout`` seconds.  Per size the columns are
 * first solve: the first ``bhutils.solve(S, T, start, end)`` with defaults, which
   includes compiling the native shooting kernels (into an empty kernel cache);
 * warm solve: the median of ``--runs`` further identical calls;
-* CasADi direct: ``bhutils.direct.solve_direct`` (LG3 collocation of the
+* CasADi direct, strong baseline: the problem typed into CasADi as in
+  ``benchmarks/opti_baseline.py`` (no sympy, no bhutils; LG3 built once, expanded,
+  fatrop), on the smallest grid of ``BASELINE_GRIDS`` whose cost is within 10⁻⁶
+  of the indirect cost, median of ``--runs`` solves from its default guess
+  (arm and Heisenberg families);
+* bhutils.direct: ``bhutils.direct.solve_direct`` (LG3 collocation of the
   original problem, IPOPT) on the smallest grid N whose cost is within 10⁻⁶
   (relative) of the indirect cost, median of ``--runs`` warm calls; and the
   relative difference of the two costs (the cross-check).
@@ -104,20 +109,36 @@ def worker(family: str, size: int, solve_too: bool, runs: int, direct_too: bool 
     if not solve_too:
         return out
     t0, c0 = time.perf_counter(), time.process_time()
+    guess = None
     try:
         sol = bhutils.solve(cp, ex.T, ex.start, ex.end)
     except Exception as exc:  # noqa: BLE001 - the failure is a result to report
         out["first_solve"] = time.perf_counter() - t0
-        out["error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0][:300]}"
-        return out
-    out["first_solve"] = time.perf_counter() - t0
-    out["first_solve_cpu"] = time.process_time() - c0  # this process only (the C compiler runs in a child)
+        out["error"] = f"default solve: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
+        _emit(out)
+        # The documented next step: a guess from the direct method (chapter 4), timed with it.
+        from bhutils.direct import solve_direct
+
+        t0 = time.perf_counter()
+        try:
+            guess = solve_direct(ex, intervals=32, raise_on_failure=False)
+            sol = bhutils.solve(cp, ex.T, ex.start, ex.end, guess=guess)
+        except Exception as exc2:  # noqa: BLE001
+            out["error"] += f"; from a direct guess: {type(exc2).__name__}: {str(exc2).splitlines()[0][:200]}"
+            return out
+        out["guided_solve"] = time.perf_counter() - t0
+        out["error"] += (f"; solved from a direct guess (solve_direct N = 32 + solve(guess=...)) in "
+                         f"{out['guided_solve']:.3g} s; the warm solve is that call")
+    else:
+        out["first_solve_cpu"] = time.process_time() - c0  # this process only (the C compiler runs in a child)
+        out["first_solve"] = time.perf_counter() - t0
     out["cost"] = sol.cost
+    out["verified"] = bool(sol.converged)
     _emit(out)
     times = []
     for _ in range(runs):
         t0 = time.perf_counter()
-        bhutils.solve(cp, ex.T, ex.start, ex.end)
+        bhutils.solve(cp, ex.T, ex.start, ex.end, guess=guess)
         times.append(time.perf_counter() - t0)
     out["warm_solve"] = statistics.median(times)
     _emit(out)
@@ -178,8 +199,10 @@ def baseline_problem(family: str, size: int, ex):
 
         start = tuple(float(ex.start[q]) for q in ex.basis.q)
         end = tuple(float(ex.end[q]) for q in ex.basis.q)
+        # k = 1 is the paper's problem, whose straight-line guess is singular: opti_baseline's bump
+        bump = ((0, 0.3, 1), (1, 0.3, 2)) if k == 1 else ()
         return Problem(f"heisenberg{k}", ex.name, tuple(names), tuple(f"w{i}" for i in range(2 * k)), f, half_sq,
-                       start, end, grid=0, T=float(ex.T))
+                       start, end, grid=0, T=float(ex.T), bump=bump)
     if family == "arm":
         k = size
         q, qd = ca.SX.sym("q", k), ca.SX.sym("qd", k)
@@ -304,10 +327,11 @@ def markdown(results: dict, title: str) -> str:
     for family, rows in results.items():
         lines += [f"#### {FAMILY_TITLES[family]}", "",
                   "| size | n | states | form | derive (s) | compile (s) | derive + compile CPU (s) | "
-                  "first solve (s) | warm solve (s) | CasADi direct (s) | N | costs agree to | note |",
-                  "|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+                  "first solve (s) | warm solve (s) | CasADi direct, strong baseline (s) | N | "
+                  "bhutils.direct (s) | N | costs agree to | note |",
+                  "|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
         for r in rows:
-            note = r.get("error") or r.get("direct_note") or ""
+            note = "; ".join(x for x in (r.get("error"), r.get("baseline_note"), r.get("direct_note")) if x)
             if r.get("direct_guess") == "seeded":
                 note = (note + "; " if note else "") + "collocation seeded by the indirect solution"
             cpu = (r["derive_cpu"] + r["compile_cpu"]) if "compile_cpu" in r else None
@@ -319,10 +343,12 @@ def markdown(results: dict, title: str) -> str:
             lines.append(
                 f"| {r['size']} | {r['n']} | {r.get('states', '–')} | {r.get('form', '–')} | {derive_s} | "
                 f"{f(r.get('compile'))} | {f(cpu)} | {f(r.get('first_solve'))} | {f(r.get('warm_solve'))} | "
+                f"{f(r.get('baseline'))} | {r.get('baseline_N', '–')} | "
                 f"{f(r.get('direct'))} | {r.get('direct_N', '–')} | {f(r.get('cross_check'), '.1e')} | {note} |")
         fits = []
-        for key, label in (("derive", "derive"), ("compile", "compile"), ("warm_solve", "warm solve"),
-                           ("direct", "CasADi direct")):
+        for key, label in (("derive", "derive"), ("compile", "compile"), ("first_solve", "first solve"),
+                           ("warm_solve", "warm solve"), ("baseline", "CasADi strong baseline"),
+                           ("direct", "bhutils.direct")):
             p = fit_exponent(rows, key)
             if p is not None:
                 fits.append(f"{label} ∝ n^{p:.2f}")

@@ -161,7 +161,8 @@ class Condensed:
 
     def __init__(self, Jseg, n, M, S, E, D0=None):
         self.n, self.M, self.S, self.E = n, M, S, E
-        G = Jseg.reshape(n, M, n).transpose(1, 0, 2)
+        # Contiguous blocks: products with strided views of Jseg miss BLAS's fast path (20× slower at n = 130).
+        G = np.ascontiguousarray(Jseg.reshape(n, M, n).transpose(1, 0, 2))
         if D0 is None:
             mask = np.ones(n, dtype=bool)
             mask[S] = False
