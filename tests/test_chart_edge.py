@@ -81,14 +81,18 @@ def test_the_sparse_newton_step_equals_the_dense_one():
     S, E_ = np.arange(3), np.arange(3, 6)
     Jseg = rng.standard_normal((n, n * M))
     J = newton.assemble_jacobian(Jseg, n, M, S, E_)
+    Jsp = newton.sparse_jacobian(Jseg, n, M, S, E_)
+    assert np.array_equal(Jsp.toarray(), J)
     r = rng.standard_normal(J.shape[0])
-    delta, rank, unexplained = newton._full_step(J, r, np.zeros((n, M)))
+    delta, rank, unexplained = newton._full_step(J, r, np.zeros((n, M)), Jsp)
     assert rank == n * M and unexplained < 1e-10
     assert np.allclose(delta, np.linalg.solve(J, -r), rtol=1e-9, atol=1e-12)
     # A singular J falls back to the rank-revealing least-squares step.
-    Js = J.copy()
-    Js[:, 0] = 0.0
-    d2, rank2, _ = newton._full_step(Js, r, np.zeros((n, M)))
+    Jsing = J.copy()
+    Jsing[:, 0] = 0.0
+    from scipy.sparse import csc_matrix
+
+    d2, rank2, _ = newton._full_step(Jsing, r, np.zeros((n, M)), csc_matrix(Jsing))
     assert rank2 < n * M and np.all(np.isfinite(d2))
 
 
