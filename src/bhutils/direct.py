@@ -507,7 +507,7 @@ def _parameter_values(prob: DirectProblem, given) -> dict:
 
 #: IPOPT return statuses that mean the user interrupted the solve (Ctrl-C).
 _INTERRUPTED = ("User_Requested_Stop", "NonIpopt_Exception_Thrown")
-#: chart=True keeps |det Ψ| above this fraction of its larger end value, on the start's side.
+#: chart=True keeps abs(det Ψ) above this fraction of its larger end value, on the start's side.
 CHART_MARGIN = 1e-2
 
 
@@ -614,7 +614,7 @@ class _Transcription:
             self.chart_bounds = (sign, margin)
 
     def chart_slack(self, V) -> float | None:
-        """min over the LG points and the edge functions of |f| / margin on the start's side
+        """min over the LG points and the edge functions of abs(f) / margin on the start's side
         (1 = on the bound), or None without a chart constraint."""
         if self.chart is None:
             return None
@@ -949,13 +949,13 @@ def solve_direct(
     chart : bool
         Keep the motion inside the chart: det Ψ(q) and each factor of the
         denominators of Ψ and Φ (:func:`chart_edges`) keep the sign they have at
-        the start, with |f| at every LG point at least :data:`CHART_MARGIN` times
+        the start, with abs(f) at every LG point at least :data:`CHART_MARGIN` times
         its larger end value.  That is the domain of the coordinates, where Ψ
         and Φ = Ψ⁻¹ exist: the falling disc never lies flat (sin θ), the car
         never steers at a right angle (cos φ of tan φ), Euler angles stay off
         gimbal lock.  Without it a motion may cross an edge between the
         collocation points, which the dynamics q̇ = Φ u do not allow.
-        ``info["chart_slack"]`` is the smallest |f| along the motion in units of
+        ``info["chart_slack"]`` is the smallest abs(f) along the motion in units of
         its margin (1: pressed against it).  Ignored when there is no edge.
 
     Returns
@@ -1076,7 +1076,7 @@ def collocation_starts(problem, T, start, end, *, parameters=None, intervals: in
     local minimum, not only the distinct ones.  The Solutions carry states,
     ``sol`` and ``attempt_cost`` (the NLP's cost) only; they are not verified.
     With ``chart=True`` (see :func:`solve_direct`) ``info["chart_slack"]`` is the
-    smallest |det Ψ| along the motion in units of the margin (≈ 1: pressed against it).
+    smallest abs(det Ψ) along the motion in units of the margin (≈ 1: pressed against it).
     """
     prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, None, None, None)
     tr = _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, None, None, chart)
