@@ -39,7 +39,17 @@ const done = arguments[arguments.length - 1];
 async function probe() {
   const result = {mathjax: !!window.MathJax, error: null};
   if (window.MathJax) {
-    try { await MathJax.startup.promise; } catch (e) { result.error = String(e); }
+    // window.MathJax is first the page's configuration object; MathJax.startup appears only
+    // once the (deferred) MathJax script has run, so wait for it (at most 20 s) before awaiting.
+    const t0 = Date.now();
+    while (!(MathJax.startup && MathJax.startup.promise) && Date.now() - t0 < 20000) {
+      await new Promise(r => setTimeout(r, 50));
+    }
+    if (!(MathJax.startup && MathJax.startup.promise)) {
+      result.error = 'MathJax did not start within 20 s';
+    } else {
+      try { await MathJax.startup.promise; } catch (e) { result.error = String(e); }
+    }
   }
   await document.fonts.ready;
   const boxes = Array.from(document.querySelectorAll('.math'));
