@@ -79,6 +79,7 @@ def system_of(E):
 def reference(S, E, end):
     """(cost, at the chart's edge): the best of a 12-start LG3 multistart on 16 intervals kept inside
     the chart, refined until the cost settles to 1e-10; None if no start converged."""
+    from bhutils.bvp.seeding import on_boundary
     from bhutils.direct import direct_converged_cost, solve_direct
 
     best = solve_direct(S, E.T, E.start, end, parameters=E.values or None, intervals=16, starts=12, seed=1,
@@ -90,8 +91,7 @@ def reference(S, E, end):
     fine = direct_converged_cost(S, E.T, E.start, end, parameters=E.values or None, rel_tol=1e-10, intervals=32,
                                  max_intervals=256, guess=best, raise_on_failure=False, chart=True)
     sol = fine if fine.solver_success else best
-    slack = sol.info.get("chart_slack")
-    return sol.attempt_cost, slack is not None and slack < 2.0
+    return sol.attempt_cost, on_boundary(sol)
 
 
 def run(names, draws: int, seed: int = 2026):

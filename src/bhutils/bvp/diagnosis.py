@@ -242,9 +242,9 @@ def explain(tp, search) -> str:
         if np.isfinite(worst) and worst < 1e-6:
             causes.append(f"the path passes near a chart singularity (Ψ's singular values reach a ratio of {worst:.1e}): "
                           "use coordinates that are regular along the motion, or a guess that avoids the singular set")
-    edge = [a for a in attempts if a.edge or getattr(a.origin if a.origin is not None else a.seed, "boundary", False)]
+    edge = [a for a in attempts if a.edge or getattr(a.source, "boundary", False)]
     if edge:
-        costs = [s.cost for s in (a.origin if a.origin is not None else a.seed for a in edge) if s.cost is not None]
+        costs = [a.source.cost for a in edge if a.source.cost is not None]
         low = f" (cost down to {min(costs):.6g})" if costs else ""
         causes.append(f"{len(edge)} of {len(attempts)} collocation seeds press against the chart's edge "
                       f"(det Ψ = 0 or a pole of Ψ or Φ){low}, where these coordinates and the necessary "

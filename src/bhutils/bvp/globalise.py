@@ -60,6 +60,11 @@ class Attempt:
     origin: object = None  # the search's seed this attempt escalated from (None: ``seed`` itself)
     edge: bool = False  # that seed, or its finer collocation, pressed against the chart's edge
 
+    @property
+    def source(self):
+        """The search's seed this attempt came from (``origin``, or ``seed`` when it did not escalate)."""
+        return self.origin if self.origin is not None else self.seed
+
     def __repr__(self):
         label = self.seed.label if hasattr(self.seed, "label") else type(self.seed).__name__
         return (f"Attempt({label!r}, ok={self.ok}, cost={self.cost:.12g}, "

@@ -131,18 +131,13 @@ class Search:
             return None
         best = self._best_cost()
         if seed.boundary and best is not None:
-            why = (f"not refined: its collocation minimum ({seed.cost:.6g}) presses against the chart's edge, "
-                   "where the necessary conditions break down")
-            self.attempts.append(Attempt(seed=seed, V=np.zeros((tp.n, 1)), M=0, K=0, ok=False, strategy=why))
-            self._report(None, "not refined (collocation minimum at the chart's edge)")
-            return None
+            return self._skip(seed, f"its collocation minimum ({seed.cost:.6g}) presses against the chart's edge, "
+                                    "where the necessary conditions break down",
+                              "collocation minimum at the chart's edge")
         if seed.kind == "collocation" and seed.cost is not None and best is not None and \
                 seed.cost > best * (1 + self._margin) + 1e-12:
-            self.attempts.append(Attempt(seed=seed, V=np.zeros((tp.n, 1)), M=0, K=0, ok=False,
-                                         strategy=f"not refined: its collocation cost {seed.cost:.6g} exceeds the best "
-                                                  f"extremal {best:.6g} by more than {100 * self._margin:.0f} %"))
-            self._report(None, "not refined (costlier collocation minimum)")
-            return None
+            return self._skip(seed, f"its collocation cost {seed.cost:.6g} exceeds the best extremal {best:.6g} by "
+                                    f"more than {100 * self._margin:.0f} %", "costlier collocation minimum")
         key = self._key(seed, use_continuation)
         if key in self._memo:
             att, rng = self._memo[key]
@@ -170,6 +165,12 @@ class Search:
         att.origin, att.edge = seed, edge
         self._memo[key] = (replace(att, escalations=list(att.escalations)), rng)  # before verification acts on it
         return self._record(att, seed, rng)
+
+    def _skip(self, seed, why: str, short: str) -> None:
+        """Record a seed that is not refined, and why."""
+        self.attempts.append(Attempt(seed=seed, V=np.zeros((self.tp.n, 1)), M=0, K=0, ok=False,
+                                     strategy=f"not refined: {why}"))
+        self._report(None, f"not refined ({short})")
 
     def _record(self, att, seed, rng) -> int | None:
         if att.ok and seed.kind == "collocation" and seed.cost is not None and att.seed is seed:
@@ -254,7 +255,7 @@ class Search:
         """
         flags, record = set(), []
         for a in self.attempts:
-            s = a.origin if a.origin is not None else a.seed
+            s = a.source
             if getattr(s, "kind", None) != "collocation" or s.cost is None or \
                     a.strategy.startswith("same collocation minimum"):
                 continue
