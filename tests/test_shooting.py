@@ -146,3 +146,55 @@ def test_unstable_products_fall_back_to_the_full_system():
     r = np.ones(len(S) + n * (M - 1) + len(E))
     delta, rank, unexplained, J, f = bvp.newton.step(Jseg, r, np.zeros((n, M)), n, M, S, E)
     assert f is None and J is not None and delta.shape == (n * M,)
+
+
+def _noisy_linear_problem(size, floor, M=4):
+    """A fake two-point problem whose flow is x ↦ A x with a round-off floor of ``floor`` relative to |x|.
+
+    Two states, the first fixed at the start, the second at the end (to ``size``); every
+    evaluation of the flow adds noise of relative size ``floor``, as the mass-matrix solves
+    of a long arm do.
+    """
+    from types import SimpleNamespace
+
+    A = np.array([[1.0, 0.0], [0.3, 1.0]])
+    rng = np.random.default_rng(0)
+
+    def propagate(V, p, h, K, jac=False):
+        xe = A @ V
+        xe = xe * (1 + floor * rng.standard_normal(xe.shape))
+        cost = np.zeros(V.shape[1])
+        return xe, cost, (np.tile(A, (1, V.shape[1])) if jac else None)
+
+    model = SimpleNamespace(kernels=lambda M_: SimpleNamespace(propagate=propagate), start_conditions=None)
+    cp = SimpleNamespace(model=model, n=2, p=np.zeros(0))
+    tp = SimpleNamespace(cp=cp, T=1.0, S=np.array([0]), s_val=np.array([0.5 * size]), E=np.array([1]),
+                         e_val=np.array([size]))
+    return tp, np.ones((2, M))
+
+
+@pytest.mark.parametrize("size", [1.0, 1e7])
+def test_newton_convergence_is_relative_to_the_states_size(size):
+    """Round-off 1e-15 relative to states of size 1e7 is 1e-8 absolute, above tol = 1e-9: the test must scale.
+
+    An absolute max-norm test stagnates there; the relative one (1 + |value| per row, as the
+    integration-error estimate and the verification measure) converges.
+    """
+    from bhutils.bvp.newton import newton, residual_scale
+
+    tp, V0 = _noisy_linear_problem(size, 1e-15)
+    res = newton(tp, V0.shape[1], 1, V0, tol=1e-9, max_iter=20, polish=False)
+    assert res.ok, res.reason
+    w = residual_scale(res.V, tp.S, tp.s_val, tp.E, tp.e_val)
+    assert w.shape == (1 + 2 * (V0.shape[1] - 1) + 1,) and w[0] == 1 + 0.5 * size and w[-1] == 1 + size
+    if size > 1:
+        assert res.residual > 1e-9  # the plain max-norm is above tol: an absolute test would have failed
+
+
+def test_newton_does_not_accept_a_residual_above_the_relative_tolerance():
+    """The scaling is 1 + |value|, not |value|: a residual of 1e-6 relative on large states is not converged."""
+    from bhutils.bvp.newton import newton
+
+    tp, V0 = _noisy_linear_problem(1e7, 1e-6)
+    res = newton(tp, V0.shape[1], 1, V0, tol=1e-9, max_iter=20, polish=False)
+    assert not res.ok and res.residual > 1e-9 * (1 + 1e7)

@@ -43,7 +43,9 @@ RCOND = 1e-12
 class NewtonResult:
     """What one Newton run returns.
 
-    ``reason`` is "" on convergence (max-norm residual ≤ tol), else why it stopped.
+    ``reason`` is "" on convergence (the scaled max-norm residual of
+    :func:`residual_scale` ≤ tol), else why it stopped; ``residual`` is the
+    plain max-norm.
     ``singular`` marks a start at which the Newton equation has no solution
     (the residual lies outside the range of the Jacobian).  ``factor`` is the
     last factorisation (a :class:`Condensed`), for chord steps and for the
@@ -72,6 +74,18 @@ def residual(V, xe, S, s_val, E, e_val, g0=None):
     if g0 is None:
         return np.concatenate([r_start, r_cont, r_end])
     return np.concatenate([r_start, np.ravel(g0), r_cont, r_end])
+
+
+def residual_scale(V, S, s_val, E, e_val, n_g=0):
+    """The scale of each row of :func:`residual`: 1 + the magnitude of the value it matches.
+
+    Convergence is ``max |r_i| / scale_i ≤ tol``, the relative-plus-absolute measure that
+    the integration-error estimate and the verification use.  An absolute test would ask
+    states of size 10³ (the jerks and costates of a long arm) for 10⁻¹² relative accuracy,
+    below the round-off of their mass-matrix solves, and Newton would stagnate at 10⁻⁹.
+    """
+    return np.concatenate([1.0 + np.abs(s_val), np.ones(n_g), (1.0 + np.abs(V[:, 1:])).ravel(order="F"),
+                           1.0 + np.abs(e_val)])
 
 
 def start_rows(n, S, D0=None):
@@ -306,11 +320,12 @@ def _lm_solver(J):
     return solve
 
 
-def _chord(V, factor, evaluate, tol, polish, r=None):
+def _chord(V, factor, evaluate, norm, tol, polish, r=None):
     """Steps with a factorisation made earlier, as long as each cuts the residual 4-fold.
 
     Returns (V, residual max-norm or None if it has not converged, evaluations).
-    ``r`` is the residual at V if known.
+    ``r`` is the residual at V if known; ``norm(r, V)`` is the scaled max-norm that the
+    convergence test uses (progress is measured on the plain one).
     """
     nfev = 0
     if r is None:
@@ -320,14 +335,14 @@ def _chord(V, factor, evaluate, tol, polish, r=None):
     for _ in range(6):
         if not np.all(np.isfinite(r)):
             return V, None, nfev
-        rn = float(np.max(np.abs(r)))
-        if rn <= tol and (polished or not polish or rn <= 1e-3 * tol):
+        rn, done = float(np.max(np.abs(r))), norm(r, V)
+        if done <= tol and (polished or not polish or done <= 1e-3 * tol):
             return V, rn, nfev
         Vt = V + factor.step(r, V)[0].reshape(factor.n, factor.M, order="F")
         rt = evaluate(Vt)
         nfev += 1
         ok = np.all(np.isfinite(rt)) and float(np.max(np.abs(rt))) <= 0.25 * rn
-        if rn <= tol:
+        if done <= tol:
             return (Vt, float(np.max(np.abs(rt))), nfev) if ok else (V, rn, nfev)
         if not ok:
             return V, None, nfev
@@ -362,16 +377,21 @@ def newton(tp, M: int, K: int, V, *, tol: float, max_iter: int, check_singular: 
         g0, D0 = gfun(Vt[:, 0], cp.p)
         return xe, Jseg, np.asarray(g0).ravel(), np.asarray(D0)
 
+    n_g = 0 if gfun is None else int(gfun.size1_out(0))
+
+    def norm(r, Vt):
+        return float(np.max(np.abs(r) / residual_scale(Vt, S, s_val, E, e_val, n_g)))
+
     with np.errstate(over="ignore", invalid="ignore"):
         return _newton_loop(V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n, M,
-                            linearise, evaluate, factor)
+                            linearise, evaluate, norm, factor)
 
 
-def _newton_loop(V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n, M, linearise, evaluate,
+def _newton_loop(V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n, M, linearise, evaluate, norm,
                  factor0):
     out = NewtonResult(V=V)
     if factor0 is not None:
-        V, rn, nfev = _chord(V, factor0, evaluate, tol, polish)
+        V, rn, nfev = _chord(V, factor0, evaluate, norm, tol, polish)
         out.nfev += nfev
         if rn is not None:
             out.V, out.residual, out.factor = V, rn, factor0
@@ -388,10 +408,10 @@ def _newton_loop(V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n
             return out
         rn = float(np.max(np.abs(r)))
         out.V, out.residual = V, rn
-        if rn <= tol:
+        if norm(r, V) <= tol:
             delta, _, _, _, factor = step(Jseg, r, V, n, M, S, E, D0)
             out.factor = factor
-            if polish and rn > 1e-3 * tol and it < max_iter:
+            if polish and norm(r, V) > 1e-3 * tol and it < max_iter:
                 # One more Newton step: quadratic convergence takes the residual to round-off.
                 Vt = V + delta.reshape(n, M, order="F")
                 rt = evaluate(Vt)
@@ -428,10 +448,10 @@ def _newton_loop(V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n
                 V, accepted = Vt, True
                 break
             alpha *= 0.5
-        if accepted and factor is not None and alpha == 1.0 and float(np.max(np.abs(rt))) <= tol:
+        if accepted and factor is not None and alpha == 1.0 and norm(rt, Vt) <= tol:
             # Converged after a full step: polish with the linearisation just used instead of
             # paying for a fresh Jacobian only to confirm what the residual already shows.
-            V, rn_c, nf = _chord(V, factor, evaluate, tol, polish, r=rt)
+            V, rn_c, nf = _chord(V, factor, evaluate, norm, tol, polish, r=rt)
             out.nfev += nf
             if rn_c is not None:
                 out.V, out.residual, out.iterations = V, rn_c, it + 1
