@@ -352,6 +352,146 @@ def test_finer_collocation_seed_when_a_coarse_one_fails(heis, monkeypatch):
     assert sol.info["attempts"][0]["escalations"]
 
 
+def _useless(seed, **kw):
+    """The seed with its states replaced by nonsense (Newton cannot converge from it)."""
+    from bhutils.bvp import seeding
+
+    fields = dict(label=seed.label, kind="collocation", t=seed.t, X=np.full_like(seed.X, 1e6), cost=seed.cost,
+                  index=seed.index, refine=seed.refine)
+    fields.update(kw)
+    return seeding.Seed(**fields)
+
+
+def test_a_failed_seed_escalates_to_the_fine_collocation_before_random_continuation(heis, monkeypatch):
+    """When the coarse and the 4× finer seeds both fail, the fine (32-interval) collocation of the same
+    minimum is tried next, and the random-continuation fallback is not needed."""
+    from bhutils.bvp import search, seeding
+
+    ex, cp = heis
+    real = seeding.collocation_seeds
+    asked = []
+
+    def both_coarse_seeds_useless(tp, count, **kw):
+        seeds, note = real(tp, count, **kw)
+        s0 = seeds[0]
+
+        def refine(finer=None):
+            asked.append(finer)
+            out = s0.refine(finer)
+            return out if finer is not None else _useless(out, refine=None)
+
+        seeds[0] = _useless(s0, refine=refine)
+        return seeds, note
+
+    def no_random_fallback(*a, **k):
+        raise AssertionError("random continuation was reached")
+
+    monkeypatch.setattr(seeding, "collocation_seeds", both_coarse_seeds_useless)
+    monkeypatch.setattr(search.seeding, "random_seed", no_random_fallback)
+    sol = solve(cp, 1.0, ex.start, ex.end, starts=1, max_segments=32)
+    assert asked == [None, seeding.FINE_INTERVALS]
+    assert sol.converged and abs(sol.cost - math.pi) <= 1e-9 * math.pi
+    assert sol.info["attempts"][0]["seed"] == f"collocation 0 ({seeding.FINE_INTERVALS} intervals)"
+
+
+def test_a_twin_of_a_failed_seed_is_not_refined_again(heis, monkeypatch):
+    """Two starts that reach the same collocation minimum: when the first fails, the second would fail the
+    same way, so it is recorded as its twin instead of being refined (and escalated) again."""
+    from bhutils.bvp import search, seeding
+
+    ex, cp = heis
+    real = seeding.collocation_seeds
+
+    def two_equal_useless_seeds(tp, count, **kw):
+        seeds, note = real(tp, 1, **kw)
+        s0 = _useless(seeds[0], refine=None)
+        twin = _useless(seeds[0], refine=None, index=1, label="collocation 1")
+        return [s0, twin], note
+
+    refined = []
+    real_refine = search.refine
+
+    def counting_refine(tp, seed, *a, **k):
+        refined.append(seed.label)
+        return real_refine(tp, seed, *a, **k)
+
+    monkeypatch.setattr(seeding, "collocation_seeds", two_equal_useless_seeds)
+    monkeypatch.setattr(search, "refine", counting_refine)
+    sol = solve(cp, 1.0, ex.start, ex.end, starts=2, max_segments=16, raise_on_failure=False)
+    assert "collocation 1" not in refined and "collocation 0" in refined
+    twin = sol.info["attempts"][1]
+    assert twin["strategy"].startswith("same collocation minimum as collocation 0") and not twin["ok"]
+
+
+def test_cheaper_seed_flag_judges_a_seed_by_its_finest_collocation(heis, monkeypatch):
+    """A coarse collocation cost far below the extremal its finer collocation leads to is the coarse grid's
+    error, not a cheaper minimum: no cheaper-seed-unresolved flag (before: judged by the coarse cost)."""
+    from bhutils.bvp import seeding
+
+    ex, cp = heis
+    real = seeding.collocation_seeds
+
+    def coarse_cost_far_too_low(tp, count, **kw):
+        seeds, note = real(tp, 1, **kw)
+        seeds[0] = _useless(seeds[0], cost=0.1 * seeds[0].cost)  # its 4× finer seed is the real one
+        return seeds, note
+
+    monkeypatch.setattr(seeding, "collocation_seeds", coarse_cost_far_too_low)
+    sol = solve(cp, 1.0, ex.start, ex.end, starts=1, max_segments=32)
+    assert sol.converged and abs(sol.cost - math.pi) <= 1e-9 * math.pi
+    assert sol.info["attempts"][0]["seed"] == "collocation 0 (4× finer)"
+    assert "cheaper-seed-unresolved" not in sol.flags and "cheaper_seeds" not in sol.info
+
+
+def _with_an_edge_seed(real, finer_at_edge: bool, finer_cost_factor: float = 1.0):
+    """collocation_seeds with a second seed pressed against the chart's edge (its coarse states useless);
+    its 4× finer collocation is the real one, at the edge or not, with its cost scaled."""
+    from dataclasses import replace
+
+    def seeds_with_edge(tp, count, **kw):
+        seeds, note = real(tp, 1, **kw)
+        s0 = seeds[0]
+
+        def refine(finer=None):
+            out = s0.refine(finer)
+            return replace(out, label="collocation 1 (4× finer)", index=1, boundary=finer_at_edge,
+                           cost=finer_cost_factor * out.cost)
+
+        edge = _useless(s0, label="collocation 1", index=1, refine=refine, boundary=True)
+        return [s0, edge], note
+
+    return seeds_with_edge
+
+
+def test_an_edge_seed_whose_finer_collocation_leaves_the_edge_is_refined(heis, monkeypatch):
+    """A coarse seed at the chart's edge whose 4× finer collocation is inside the chart is an interior seed."""
+    from bhutils.bvp import seeding
+
+    ex, cp = heis
+    monkeypatch.setattr(seeding, "collocation_seeds", _with_an_edge_seed(seeding.collocation_seeds, False))
+    sol = solve(cp, 1.0, ex.start, ex.end, starts=2, max_segments=32)
+    second = sol.info["attempts"][1]
+    assert second["seed"] == "collocation 1 (4× finer)" and second["ok"]
+    assert abs(second["cost"] - math.pi) <= 1e-9 * math.pi
+    assert "not-confirmed-minimum" not in sol.flags  # the second seed confirms the first
+
+
+def test_an_edge_seed_is_judged_by_its_finer_collocation(heis, monkeypatch):
+    """A seed that stays at the chart's edge is not refined by Newton, but its 4× finer cost decides the flag."""
+    from bhutils.bvp import seeding
+
+    ex, cp = heis
+    fake = _with_an_edge_seed(seeding.collocation_seeds, True, finer_cost_factor=0.5)
+    monkeypatch.setattr(seeding, "collocation_seeds", fake)
+    with pytest.warns(UserWarning, match="cheaper-at-singularity"):
+        sol = solve(cp, 1.0, ex.start, ex.end, starts=2, max_segments=32)
+    assert sol.converged and abs(sol.cost - math.pi) <= 1e-9 * math.pi
+    assert "cheaper-at-singularity" in sol.flags
+    (record,) = sol.info["cheaper_seeds"]
+    assert record["seed"] == "collocation 1 (4× finer)" and abs(record["cost"] - 0.5 * sol.cost) < 1e-6
+    assert sol.info["attempts"][1]["strategy"].startswith("not refined")
+
+
 @pytest.mark.parametrize("name", ["heisenberg", "vertical_disc", "falling_disc"])
 def test_minimal_and_classical_forms_give_the_same_cost(name):
     """Theorem 1 (2n), Pontryagin (2n) and Lagrange multipliers (2n + m, mass-matrix form) through `solve`.

@@ -59,6 +59,7 @@ class Attempt:
     verification: dict | None = None
     origin: object = None  # the search's seed this attempt escalated from (None: ``seed`` itself)
     edge: bool = False  # that seed, or its finer collocation, pressed against the chart's edge
+    finest: object = None  # the finest collocation seed of that origin that was refined (its cost is the best estimate)
 
     @property
     def source(self):

@@ -6,18 +6,20 @@
    their own cost estimate (collocation seeds, cheapest first; the others in
    index order) through the globalisation (:func:`.globalise.refine`).  A seed
    whose Newton run fails escalates: its own finer version (a 4× finer
-   collocation), and, after every seed has run, the random seed of the same
-   index with endpoint continuation (the slow step, spent only when no
-   extremal is known or the failed seed was cheaper than the best one).  A
+   collocation), and, after every seed has run, its collocation on the fine
+   grid of the direct cross-check and then the random seed of the same index
+   with endpoint continuation (the slow steps, spent only when no extremal is
+   known or the failed seed was cheaper than the best one).  A
    seed that reproduces an earlier collocation minimum is not refined again,
    and a collocation seed whose cost exceeds the best extremal found so far by
    more than the collocation's observed error (at least 10 %) is recorded but
    not refined: a local minimum of the coarse NLP that much costlier cannot
    hold the cheapest extremal.  A collocation minimum pressed against the
    chart's edge (det Ψ = 0 or a pole of Ψ or Φ, where the necessary
-   conditions break down) comes after every interior seed and is refined only
-   if no extremal has been found yet: Newton cannot converge to a motion on
-   that edge.
+   conditions break down) comes after every interior seed.  Once an extremal
+   is known, only its 4× finer collocation is made: if that leaves the edge,
+   it is refined as an interior seed; if not, its cost is kept for the flags
+   and Newton is not tried (it cannot converge to a motion on that edge).
 2. **Verify** (:meth:`Search.result`).  Converged attempts are verified
    cheapest first (:mod:`.verification`), a failure escalating to twice the
    segments and steps; the first that passes is the result.  The costlier
@@ -125,15 +127,25 @@ class Search:
         tp, opts = self.tp, self.opts
         twin = self._twin(seed)
         if twin is not None:
-            self.attempts.append(Attempt(seed=seed, V=twin.V, M=twin.M, K=twin.K, ok=False, cost=twin.cost,
-                                         reason="", strategy=f"same collocation minimum as {twin.seed.label}"))
+            # Refining it again would repeat the earlier attempt: the same extremal, or the same failure.
+            self.attempts.append(Attempt(seed=seed, V=twin.V, M=twin.M, K=twin.K, ok=False,
+                                         cost=twin.cost if twin.ok else float("nan"),
+                                         reason="" if twin.ok else f"as {twin.source.label}: {twin.reason}",
+                                         strategy=f"same collocation minimum as {twin.source.label}"))
             self._report(None, "same collocation minimum as an earlier seed")
             return None
         best = self._best_cost()
         if seed.boundary and best is not None:
-            return self._skip(seed, f"its collocation minimum ({seed.cost:.6g}) presses against the chart's edge, "
-                                    "where the necessary conditions break down",
-                              "collocation minimum at the chart's edge")
+            # A coarse cost at the edge is a poor estimate either way (7.54 for a 6.15 motion of the
+            # falling disc); the 4× finer collocation says whether the seed stays there and what it costs.
+            finer = self._edge_finer(seed, use_continuation)
+            if finer is None or finer.boundary:
+                cost = seed.cost if finer is None else finer.cost
+                return self._skip(seed, f"its collocation minimum ({cost:.6g}) presses against the chart's edge, "
+                                        "where the necessary conditions break down",
+                                  "collocation minimum at the chart's edge", finest=finer)
+            seed = replace(finer, index=seed.index,
+                           refine=lambda N=None, coarse=seed: coarse.refine(N) if N is not None else None)
         if seed.kind == "collocation" and seed.cost is not None and best is not None and \
                 seed.cost > best * (1 + self._margin) + 1e-12:
             return self._skip(seed, f"its collocation cost {seed.cost:.6g} exceeds the best extremal {best:.6g} by "
@@ -166,11 +178,18 @@ class Search:
         self._memo[key] = (replace(att, escalations=list(att.escalations)), rng)  # before verification acts on it
         return self._record(att, seed, rng)
 
-    def _skip(self, seed, why: str, short: str) -> None:
-        """Record a seed that is not refined, and why."""
+    def _skip(self, seed, why: str, short: str, finest=None) -> None:
+        """Record a seed that is not refined, and why (``finest``: its finer collocation, if one was made)."""
         self.attempts.append(Attempt(seed=seed, V=np.zeros((self.tp.n, 1)), M=0, K=0, ok=False,
-                                     strategy=f"not refined: {why}"))
+                                     strategy=f"not refined: {why}", finest=finest))
         self._report(None, f"not refined ({short})")
+
+    def _edge_finer(self, seed, use_continuation):
+        """The 4× finer collocation of a seed at the chart's edge (None if it failed), made once per search."""
+        key = ("edge-finer",) + self._key(seed, use_continuation)
+        if key not in self._memo:
+            self._memo[key] = seed.refine() if seed.refine is not None else None
+        return self._memo[key]
 
     def _record(self, att, seed, rng) -> int | None:
         if att.ok and seed.kind == "collocation" and seed.cost is not None and att.seed is seed:
@@ -206,15 +225,40 @@ class Search:
         if key in self._memo:
             nxt = replace(self._memo[key], escalations=list(self._memo[key].escalations))
         else:
-            other = seeding.random_seed(tp, seed.index, seed=opts.seed, amplitude=opts.amplitude)
-            nxt = self._refine(other, True, self._rngs.pop(i), att)
-            nxt.origin, nxt.edge = seed, att.edge
+            nxt = self._escalate_fine(seed, att, i)
+            if not nxt.ok and (not nxt.edge or self._best_cost() is None):
+                other = seeding.random_seed(tp, seed.index, seed=opts.seed, amplitude=opts.amplitude)
+                nxt = self._refine(other, True, self._rngs.pop(i), nxt)
+                nxt.origin, nxt.edge = seed, att.edge
             self._memo[key] = replace(nxt, escalations=list(nxt.escalations))
         self.attempts[i] = nxt
         self._report(nxt.cost if nxt.ok else None, nxt.reason)
 
+    def _escalate_fine(self, seed, att: Attempt, i: int) -> Attempt:
+        """The failed seed's collocation on the fine grid (:data:`~.seeding.FINE_INTERVALS`), then Newton.
+
+        Where the coarse and the 4× finer seeds are too far from the extremal for Newton (a long
+        arm whips its outer links between the collocation points), the fine collocation from the
+        same minimum usually is close enough, and it is much cheaper than random continuation.
+        """
+        fine = seed.refine(seeding.FINE_INTERVALS) if seed.refine is not None else None
+        if fine is None:
+            att.escalations.append(f"no {seeding.FINE_INTERVALS}-interval collocation from the seed")
+            return att
+        if fine.boundary and self._best_cost() is not None:
+            att.escalations.append(f"{fine.label}: presses against the chart's edge, and an extremal is known")
+            att.edge = True
+            return att
+        nxt = self._refine(fine, False, self._rngs[i], att)
+        nxt.origin, nxt.edge = seed, att.edge or fine.boundary
+        return nxt
+
     def _refine(self, seed, use_continuation, rng, previous: Attempt | None = None) -> Attempt:
         att = refine(self.tp, seed, self.opts, rng, use_continuation=use_continuation)
+        if getattr(seed, "kind", None) == "collocation" and seed.cost is not None:
+            att.finest = seed
+        elif previous is not None:
+            att.finest = previous.finest
         if previous is not None:
             att.escalations = previous.escalations + [f"{previous.seed.label}: {previous.reason}"] + att.escalations
         return att
@@ -228,7 +272,7 @@ class Search:
         return min(costs) if costs else None
 
     def _twin(self, seed):
-        """An earlier attempt from the same collocation minimum, if any.
+        """An earlier attempt (converged or failed) from the same collocation minimum, if any.
 
         The same minimum means the same motion: the coordinates agree to 1e-3 and the costs
         to 1e-4, both well inside what the coarse NLP's tolerance leaves between two starts
@@ -239,8 +283,9 @@ class Search:
             return None
         rows = seeding.coordinate_rows(self.tp)
         for a in self.attempts:
-            s = a.seed
-            if getattr(s, "kind", None) == "collocation" and s.cost is not None and a.ok and \
+            s = a.source
+            if getattr(s, "kind", None) == "collocation" and s.cost is not None and a.M > 0 and \
+                    not a.strategy.startswith("same collocation minimum") and \
                     abs(s.cost - seed.cost) <= 1e-4 * (1 + abs(seed.cost)) and s.X.shape == seed.X.shape and \
                     np.max(np.abs(s.X[rows] - seed.X[rows]) / (1 + np.abs(s.X[rows]))) < 1e-3:
                 return a
@@ -259,14 +304,17 @@ class Search:
             if getattr(s, "kind", None) != "collocation" or s.cost is None or \
                     a.strategy.startswith("same collocation minimum"):
                 continue
-            if a.ok and a.cost <= s.cost * (1 + self._margin):
+            # The finest collocation of that origin that was refined estimates its cost best: a coarse
+            # 3-interval cost can be far off where the motion is rich (a long arm's: 168 for 959).
+            c = a.finest if a.finest is not None else s
+            if a.ok and a.cost <= c.cost * (1 + self._margin):
                 continue  # it led to an extremal as cheap as itself
-            if (s.boundary or a.edge) and s.cost < best.cost * (1 - 1e-6):
+            if (s.boundary or a.edge) and c.cost < best.cost * (1 - 1e-6):
                 flags.add("cheaper-at-singularity")
-                record.append({"seed": s.label, "cost": s.cost, "where": "chart's edge"})
-            elif s.cost < best.cost / (1 + self._margin):
+                record.append({"seed": c.label, "cost": c.cost, "where": "chart's edge"})
+            elif c.cost < best.cost / (1 + self._margin):
                 flags.add("cheaper-seed-unresolved")
-                record.append({"seed": s.label, "cost": s.cost, "where": "interior"})
+                record.append({"seed": c.label, "cost": c.cost, "where": "interior"})
         if record:
             best.info["cheaper_seeds"] = record
         return flags

@@ -47,7 +47,8 @@ class Seed:
     """A guess of every state on the grid ``t`` (n × len(t)), and where it came from.
 
     ``cost`` is the seed method's own value of the cost (the collocation NLP's),
-    ``refine`` a callable giving a better seed of the same origin (or None).
+    ``refine`` a callable giving a better seed of the same origin (or None): ``refine()`` the
+    collocation on a 4× finer grid, ``refine(N)`` on N intervals (:data:`FINE_INTERVALS`).
     ``boundary`` is True for a collocation minimum pressed against the chart's edge (det Ψ = 0 or a pole, the
     chart's edge, see :func:`collocation_seeds`).
     """
@@ -304,13 +305,18 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
             seeds.append(None)
             continue
 
-        def refine(i=i, dsol=dsol):
-            fine = collocate(tp, prob=prob, intervals=4 * intervals, tol=min(tol, 1e-8), seed=seed, guess=dsol)[0]
+        def refine(finer=None, i=i, dsol=dsol):
+            # The 4× finer grid by default; a finer one (FINE_INTERVALS) is the search's last step
+            # before random continuation, and is solved to the cross-check's tolerance.
+            N = 4 * intervals if finer is None else finer
+            tol_N = min(tol, 1e-8) if finer is None else 1e-10
+            fine = collocate(tp, prob=prob, intervals=N, tol=tol_N, seed=seed, guess=dsol)[0]
             if fine is None:
                 return None
-            g2 = np.linspace(0.0, tp.T, 8 * 4 * intervals + 1)
+            g2 = np.linspace(0.0, tp.T, 8 * N + 1)
             X2 = _seed_states(tp, fine, g2)
-            return None if X2 is None else Seed(label=f"collocation {i} (4× finer)", kind="collocation", t=g2,
+            label = f"collocation {i} (4× finer)" if finer is None else f"collocation {i} ({N} intervals)"
+            return None if X2 is None else Seed(label=label, kind="collocation", t=g2,
                                                 X=X2, cost=fine.attempt_cost, index=i, boundary=on_boundary(fine))
 
         seeds.append(Seed(label=f"collocation {i}", kind="collocation", t=grid, X=X, cost=dsol.attempt_cost,
@@ -320,6 +326,10 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
             f"{sum(s is not None for s in seeds)} converged" + (f", {edge} at the chart's edge" if edge else "") + ")")
     return seeds, note
 
+
+#: Intervals of the fine collocation that a failed seed that matters is refined to before random continuation
+#: (the grid of the direct cross-check).
+FINE_INTERVALS = 32
 
 #: A collocation minimum whose smallest |det Ψ| is within this factor of the chart margin is on the edge.
 BOUNDARY_SLACK = 2.0
