@@ -87,3 +87,26 @@ def test_ctrl_c_stops_a_solve_within_a_second_and_leaves_the_state_sane(where):
     assert verdict and verdict[0].startswith("INTERRUPTED"), out.stdout
     assert float(verdict[0].split()[1]) < 1.0
     assert "AFTER True True" in out.stdout
+
+
+def test_a_failed_reintegration_raises_without_printing(capfd):
+    """CVODES giving up inside the verification is reported by the caller, not dumped on stdout.
+
+    A mapped CasADi integrator prints the inputs of the failing call before raising; the
+    verifiers integrate column by column instead (``casadi_bridge.integrate_each``).
+    """
+    import casadi as ca
+    import numpy as np
+
+    from bhutils.casadi_bridge import integrate_each
+
+    x, p = ca.SX.sym("x"), ca.SX.sym("p")
+    F = ca.integrator("blowup", "cvodes", {"x": x, "p": p, "ode": p * x**2}, 0.0, [0.5, 1.0],
+                      {"max_num_steps": 200, "disable_internal_warnings": True, "show_eval_warnings": False})
+    ok = integrate_each(F, np.array([[0.1, 0.2]]), np.array([[1.0, 1.0]]))
+    assert ok.shape == (1, 2, 2) and abs(ok[0, 0, 1] - 0.1 / (1 - 0.1)) < 1e-6  # x' = x², x(1) = x0/(1 − x0)
+    capfd.readouterr()
+    with pytest.raises(RuntimeError):
+        integrate_each(F, np.array([[0.1, 10.0]]), np.array([[1.0, 1.0]]))  # x(t) = 10/(1 − 10 t) blows up
+    out, err = capfd.readouterr()
+    assert "blowup" not in out and "Input 0" not in out and "Input 0" not in err

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import sympy as sp
 
-__all__ = ["casadi_available", "to_casadi"]
+__all__ = ["casadi_available", "to_casadi", "integrate_each"]
 
 
 def casadi_available() -> bool:
@@ -22,6 +22,20 @@ def casadi_available() -> bool:
     except ImportError:
         return False
     return True
+
+
+def integrate_each(F, X0, P):
+    """``F`` (a CasADi integrator with a grid of k outputs) from every column of X0 with that column of P.
+
+    Returns the end states as an array (rows, columns, k).  One call per column rather than
+    ``F.map``: a mapped integrator that fails prints the inputs of the failing call on the
+    process's standard output before raising, and a failed re-integration is an expected
+    outcome that the caller reports.  The first failure raises ``RuntimeError``.
+    """
+    import numpy as np
+
+    cols = [np.array(F(x0=X0[:, j], p=P[:, j])["xf"]) for j in range(X0.shape[1])]
+    return np.stack(cols, axis=1)
 
 
 def _namespace():

@@ -55,7 +55,7 @@ import numpy as np
 import sympy as sp
 
 from .basis import QuasiBasis
-from .casadi_bridge import to_casadi
+from .casadi_bridge import integrate_each, to_casadi
 from .errors import BHError, ConvergenceError, CostError, ShapeError, SymbolError
 from .solution import Check, Solution, finalize
 from .system import FirstOrderSystem
@@ -775,12 +775,12 @@ class _Transcription:
                               {"abstol": 1e-12, "reltol": 1e-11, "linear_multistep_method": "adams",
                                "nonlinear_solver_iteration": "functional", "max_num_steps": 200000,
                                "disable_internal_warnings": True, "show_eval_warnings": False})
-            self._verifier = F.map(N, "serial")
+            self._verifier = F
         X0 = np.vstack([Xb[:, :N], np.zeros((1, N))])
         P = np.stack([W[:, k * d:(k + 1) * d].ravel(order="F") for k in range(N)], axis=1)
         t0 = time.perf_counter()
         try:
-            Y = np.array(self._verifier(x0=X0, p=P)["xf"]).reshape(nx + 1, N, d + 1)
+            Y = integrate_each(self._verifier, X0, P)  # (nx + 1, interval, point)
         except RuntimeError as exc:
             sol.verification = {"method": "CVODES per interval", "message": str(exc).splitlines()[-1]}
             return [Check("independent re-integration", float("inf"), 0.0, 3, "CVODES failed")]

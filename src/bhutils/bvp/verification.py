@@ -40,6 +40,7 @@ import time
 import numpy as np
 
 from ..solution import Check, Solution, finalize
+from ..casadi_bridge import integrate_each
 from .newton import Condensed, assemble_jacobian, residual
 
 __all__ = ["check_nodes", "verify", "VERIFY_TOL", "RTOL", "ATOL"]
@@ -52,8 +53,8 @@ RTOL, ATOL = 1e-11, 1e-12
 _FRACTIONS = (0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875, 1.0)
 
 
-def _verifier(model, M: int):
-    """CVODES over one segment from every node at once (a mapped integrator), cached per model and M."""
+def _verifier(model):
+    """CVODES over one segment (the step dt is a parameter), cached per model."""
 
     def build():
         import casadi as ca
@@ -66,11 +67,10 @@ def _verifier(model, M: int):
         opts = {"abstol": ATOL, "reltol": RTOL, "linear_multistep_method": "adams",
                 "nonlinear_solver_iteration": "functional", "max_num_steps": 200000,
                 "print_stats": False, "disable_internal_warnings": True, "show_eval_warnings": False}
-        F = ca.integrator("bh_verify", "cvodes", {"x": x, "p": ca.vertcat(p, dt), "ode": ode}, 0.0,
-                          list(_FRACTIONS), opts)
-        return F.map(M, "serial")
+        return ca.integrator("bh_verify", "cvodes", {"x": x, "p": ca.vertcat(p, dt), "ode": ode}, 0.0,
+                             list(_FRACTIONS), opts)
 
-    return model._cached(("verify", int(M)), build)
+    return model._cached(("verify",), build)
 
 
 def _linearisation(tp, V, M, K):
@@ -109,13 +109,12 @@ def check_nodes(tp, V: np.ndarray, M: int, K: int, sol, cost: float, *, tol: flo
                      "segments": M, "tolerance": verify_tol}
     checks: list = []
     flags: list = []
-    F = _verifier(cp.model, M)
+    F = _verifier(cp.model)
     P = np.vstack([np.repeat(cp.p[:, None], M, axis=1), np.full((1, M), dt)])
     X0 = np.vstack([V, np.zeros((1, M))])
     try:
         with cp.model._lock:
-            out = F(x0=X0, p=P)
-        Y = np.array(out["xf"]).reshape(n + 1, M, len(_FRACTIONS))  # (n+1, segment, output)
+            Y = integrate_each(F, X0, P)  # (n+1, segment, output)
         failed = "" if np.all(np.isfinite(Y)) else "non-finite states"
     except RuntimeError as exc:  # CVODES gave up (too many steps, blow-up)
         Y, failed = None, f"CVODES failed: {str(exc).splitlines()[-1][:200]}"
