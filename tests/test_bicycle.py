@@ -30,6 +30,11 @@ from bhutils.bicycle import (
 )
 
 
+# One xdist group: the module's fixtures (the linearised benchmark, 16 s; the Kane model, 6 s)
+# are then built once, not once per worker.
+pytestmark = pytest.mark.xdist_group("bicycle")
+
+
 @pytest.fixture(scope="module")
 def lin():
     return linearised_benchmark()
