@@ -606,37 +606,86 @@ def test_an_extremal_that_no_second_seed_confirms_widens_the_default_search():
     assert solve(S, ex.T, ex.start, end, starts=6).cost == pytest.approx(sol.cost, rel=1e-12)
 
 
-def test_a_suspect_extremal_is_checked_against_the_direct_method_and_refused():
-    """The chained form with 9 coordinates, to the point that the constant controls (1.01, 0.52) reach
-    (cost 0.64525, μ = 0): Newton finds an extremal 3e-4 costlier whose multipliers are about 1e6 and
-    not determined.  A fine direct solution is cheaper, Newton restarted from it does not reach it to
-    1e-8, so the result is refused (status 4) instead of returned as converged."""
-    ex = E.chained_form(9)
-    S = kinematic_optimal_control(ex.basis, ex.cost)
+def _chained_constant_control_end(n, v1=1.01, v2=0.52):
+    """The chained form's end point that the constant controls (v1, v2) reach at T = 1 (cost ½(v1² + v2²), μ = 0)."""
+    ex = E.chained_form(n)
     x = ex.basis.q
-    v1, v2 = 1.01, 0.52
-    end = {x[0]: v1, x[1]: v2, **{x[k - 1]: v2 * v1 ** (k - 2) / math.factorial(k - 1) for k in range(3, 10)}}
+    end = {x[0]: v1, x[1]: v2, **{x[k - 1]: v2 * v1 ** (k - 2) / math.factorial(k - 1) for k in range(3, n + 1)}}
+    return ex, kinematic_optimal_control(ex.basis, ex.cost), end, 0.5 * (v1**2 + v2**2)
+
+
+def test_a_suspect_extremal_is_checked_against_the_direct_method_and_restarted():
+    """The chained form with 9 coordinates: Newton first finds an extremal 3e-4 costlier whose multipliers
+    are about 1e6 and not determined (flagged possibly-abnormal, so suspect).  A fine direct solution is
+    cheaper; Newton restarted from it (its first mesh chosen from the guess's sensitivity) reaches the
+    minimum.  Until the first mesh was chosen that way, the restart ended 2e-8 off and was refused."""
+    ex, S, end, exact = _chained_constant_control_end(9)
+    with pytest.warns(UserWarning, match="possibly-abnormal"):
+        sol = solve(S, 1.0, ex.start, end)
+    assert sol.converged and sol.cost == pytest.approx(exact, rel=1e-10)
+    check = sol.info["direct_check"]
+    assert check["verdict"] == "restarted from the direct solution"
+    assert check["direct_cost"] == pytest.approx(exact, rel=1e-9) and check["cost_before"] > exact * (1 + 1e-5)
+
+
+def test_a_suspect_extremal_is_refused_when_newton_cannot_reach_the_direct_cost(monkeypatch):
+    """The same problem with the direct cross-check made 0.1 % cheaper than any motion: Newton restarted from
+    it cannot reach that cost, so the suspect extremal is refused (status 4) instead of returned."""
+    from bhutils.bvp import verification
+
+    ex, S, end, exact = _chained_constant_control_end(9)
+    real = verification.direct_cross_check
+
+    def too_cheap(tp, *a, **k):
+        ref = real(tp, *a, **k)
+        ref.attempt_cost = ref.attempt_cost * (1 - 1e-3)
+        return ref
+
+    monkeypatch.setattr(verification, "direct_cross_check", too_cheap)
     with pytest.raises(ConvergenceError, match="cost against a fine direct solution") as err:
         solve(S, 1.0, ex.start, end)
     sol = err.value.solution
     assert not sol.converged and sol.status == 4 and math.isnan(sol.cost)
-    assert sol.info["direct_check"]["direct_cost"] == pytest.approx(0.5 * (v1**2 + v2**2), rel=1e-9)
+    assert sol.info["direct_check"]["verdict"] == "refused"
     assert sol.attempt_cost > sol.info["direct_check"]["direct_cost"] * (1 + 1e-5)
 
 
-def test_when_every_seed_fails_newton_is_seeded_from_a_fine_direct_collocation():
-    """The chained form with 10 coordinates to the same kind of point (cost ½(v₁² + v₂²), μ = 0):
-    Newton fails from every coarse seed and from their escalations.  Before raising, the default
-    seeds it from a fine direct collocation, and reaches the minimum to 1e-12; the result says how
-    it was found and that no second seed confirms it."""
-    ex = E.chained_form(10)
-    S = kinematic_optimal_control(ex.basis, ex.cost)
-    x = ex.basis.q
-    v1, v2 = 1.01, 0.52
-    end = {x[0]: v1, x[1]: v2, **{x[k - 1]: v2 * v1 ** (k - 2) / math.factorial(k - 1) for k in range(3, 11)}}
-    with pytest.warns(UserWarning):
+@pytest.mark.parametrize("n", [10, 12])
+def test_the_chained_form_with_10_and_12_coordinates_is_solved_by_default(n):
+    """n = 10 and 12 at the constant-control end point, to 1e-11 of the exact minimum ½(v₁² + v₂²).  Every
+    coarse seed fails; the rescue stage seeds Newton from a fine direct collocation, and Newton's first
+    mesh is chosen from that guess's sensitivity (n = 12 took about 60 s before, and both raised before
+    the rescue stage existed).  Where the extremal was suspect, the direct cross-check agreed."""
+    ex, S, end, exact = _chained_constant_control_end(n)
+    with pytest.warns(UserWarning, match="possibly-abnormal"):
         sol = solve(S, 1.0, ex.start, end)
-    assert sol.converged and sol.cost == pytest.approx(0.5 * (v1**2 + v2**2), rel=1e-12)
+    assert sol.converged and sol.cost == pytest.approx(exact, rel=1e-11)
+    check = sol.info.get("direct_check")
+    if check is not None:  # 32 LG3 intervals: within 1e-6 of the exact cost for these sizes
+        assert check["verdict"] == "agrees" and check["direct_cost"] == pytest.approx(exact, rel=1e-6)
+
+
+def test_when_every_seed_fails_newton_is_seeded_from_a_fine_direct_collocation(heis, monkeypatch):
+    """Every seed and every fallback useless: before raising, the default seeds Newton from a fine direct
+    collocation of its own, reaches the minimum, and says how it was found and that no second seed
+    confirms it."""
+    from bhutils.bvp import search, seeding
+
+    ex, cp = heis
+    real_seeds, real_random = seeding.collocation_seeds, seeding.random_seed
+
+    def useless_seeds(tp, count, **kw):
+        seeds, note = real_seeds(tp, count, **kw)
+        return [_useless(s, refine=None) for s in seeds], note
+
+    def useless_random(tp, i, **kw):
+        s = real_random(tp, i, **kw)
+        return seeding.Seed(label=s.label, kind=s.kind, t=s.t, X=np.full_like(s.X, 1e6), index=s.index)
+
+    monkeypatch.setattr(seeding, "collocation_seeds", useless_seeds)
+    monkeypatch.setattr(search.seeding, "random_seed", useless_random)
+    sol = solve(cp, 1.0, ex.start, ex.end, max_segments=32)
+    assert sol.converged and abs(sol.cost - math.pi) <= 1e-9 * math.pi
     assert sol.info["rescue"]["verdict"].startswith("seeded from a fine direct collocation")
     assert all(not a["ok"] for a in sol.info["rescue"]["failed_seeds"])
     assert "not-confirmed-minimum" in sol.flags

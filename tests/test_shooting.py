@@ -198,3 +198,32 @@ def test_newton_does_not_accept_a_residual_above_the_relative_tolerance():
     tp, V0 = _noisy_linear_problem(1e7, 1e-6)
     res = newton(tp, V0.shape[1], 1, V0, tol=1e-9, max_iter=20, polish=False)
     assert not res.ok and res.residual > 1e-9 * (1 + 1e7)
+
+
+@pytest.mark.parametrize("coupling, max_segments, expected", [(1e4, 128, 16), (1e6, 128, 128), (1e6, 1024, 1024)])
+def test_the_first_mesh_follows_the_sensitivity_of_a_segment(coupling, max_segments, expected):
+    """A flow x ↦ (1 + h B) x with a coupling B₀₁: one of 16 segments amplifies by about B₀₁/16.  The first
+    mesh doubles the 16 default segments until that is at most SEGMENT_GROWTH (10³), within max_segments;
+    the linearisation is handed on only for the mesh it was made on."""
+    from types import SimpleNamespace
+
+    from bhutils.bvp.globalise import SEGMENT_GROWTH, first_mesh
+    from bhutils.bvp.seeding import Seed
+
+    B = np.array([[0.0, coupling], [0.0, 0.0]])
+
+    def propagate(V, p, h, K, jac=False):
+        A = np.eye(2) + h * K * B
+        return A @ V, np.zeros(V.shape[1]), np.tile(A, (1, V.shape[1])) if jac else None
+
+    model = SimpleNamespace(kernels=lambda M_: SimpleNamespace(propagate=propagate))
+    tp = SimpleNamespace(cp=SimpleNamespace(model=model, n=2, p=np.zeros(0)), T=1.0, S=np.array([0]),
+                         s_val=np.array([1.0]))
+    seed = Seed(label="flat", kind="guess", t=np.linspace(0, 1, 9), X=np.ones((2, 9)))
+    M, lin = first_mesh(tp, seed, 16, 2, max_segments)
+    assert M == expected
+    assert 1 + coupling / M <= SEGMENT_GROWTH or M == max_segments
+    assert (lin is not None) == (M == 16)
+    if lin is not None:
+        V, xe, J = lin
+        assert V.shape == (2, 16) and J.shape == (2, 32) and np.allclose(xe, propagate(V, None, 1 / 32, 2)[0])

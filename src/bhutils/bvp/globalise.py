@@ -172,14 +172,14 @@ def continuation(tp, M: int, K: int, V0: np.ndarray, *, tol: float, max_iter: in
     return V, iters, nfev, rn, ""
 
 
-def _one_mesh(tp, seed, V0, M, K, opts, rng, use_continuation):
-    """Steps 1–3 on one number of segments."""
+def _one_mesh(tp, seed, V0, M, K, opts, rng, use_continuation, lin=None):
+    """Steps 1–3 on one number of segments (``lin``: the linearisation at these nodes, if made already)."""
     att = Attempt(seed=seed, V=V0, M=M, K=K)
     V = V0.copy()
     V[tp.S, 0] = tp.s_val
     Kc = max(1, K // 2)
     res = newton(tp, M, Kc, V, tol=max(opts.tol, 1e-8), max_iter=opts.max_iter,
-                 check_singular=True, polish=False)
+                 check_singular=True, polish=False, first=lin)
     att.iterations, att.nfev = res.iterations, res.nfev
     att.singular = res.singular
     att.strategy = "Newton from the seed"
@@ -228,15 +228,56 @@ def _one_mesh(tp, seed, V0, M, K, opts, rng, use_continuation):
     return att
 
 
+#: Largest scaled transition-matrix norm of a segment, at the seed, on the first mesh tried.
+SEGMENT_GROWTH = 1e3
+
+
+def first_mesh(tp, seed, M: int, K: int, max_segments: int):
+    """The number of segments to start from, and the linearisation it was measured with.
+
+    M is doubled while a segment's transition matrix at the seed (K steps; states scaled by 1 + their
+    size along the seed) amplifies by more than :data:`SEGMENT_GROWTH`.  Newton on the shooting
+    equations reaches an extremal from a rough seed only if each segment is nearly linear in its
+    initial state.  The paper's examples and the sweep's systems stay below 10 on the default 16
+    segments; a 6-link arm's jerks and costates give 10⁷–10¹⁰ there, and its Newton fails on 16,
+    32 and 64 segments before converging on 128.  The norm falls about as 1/M (it is
+    I + h ∂f/∂x + …), so the start is extrapolated from one linearisation.  (The point-wise
+    h‖∂f/∂x‖ is cheaper but misjudges the chained form's guesses from a direct solution.)
+
+    Returns (M, lin): ``lin`` = (nodes, end states, transition matrices) when M is the one
+    measured, for Newton's first iteration to reuse, else None.
+    """
+    cp = tp.cp
+    V = seed.nodes(tp, M)
+    V[tp.S, 0] = tp.s_val
+    with np.errstate(all="ignore"):
+        xe, _, J = cp.model.kernels(M).propagate(V, cp.p, tp.T / (M * K), K, jac=True)
+    n = cp.n
+    d = 1.0 + np.max(np.abs(V), axis=1)
+    G = np.asarray(J).reshape(n, M, n).transpose(1, 0, 2)  # (segment, row, column)
+    growth = float(np.max(np.sum(np.abs(G) * (d[None, None, :] / d[None, :, None]), axis=2)))
+    if not np.isfinite(growth) or growth <= SEGMENT_GROWTH:
+        return M, (V, xe, J)
+    while growth > SEGMENT_GROWTH and 2 * M <= max_segments:
+        M, growth = 2 * M, growth / 2
+    return M, None
+
+
 def refine(tp, seed, opts, rng, *, use_continuation: bool, M: int | None = None, K: int | None = None) -> Attempt:
-    """Take one seed (a :class:`~.seeding.Seed`) to a converged extremal, escalating the segments on failure."""
-    M = opts.segments if M is None else M
+    """Take one seed (a :class:`~.seeding.Seed`) to a converged extremal, escalating the segments on failure.
+
+    Without ``M``, the first mesh is chosen by :func:`first_mesh` from the default ``opts.segments``.
+    """
     K = opts.steps if K is None else K
+    lin = None
+    if M is None:
+        M, lin = first_mesh(tp, seed, opts.segments, max(1, K // 2), opts.max_segments)
     tried = []
     att = None
     while True:
         V0 = seed.nodes(tp, M)
-        att = _one_mesh(tp, seed, V0, M, K, opts, rng, use_continuation)
+        att = _one_mesh(tp, seed, V0, M, K, opts, rng, use_continuation, lin)
+        lin = None
         att.escalations = tried
         if att.ok or att.singular:
             return att

@@ -351,11 +351,13 @@ def _chord(V, factor, evaluate, norm, tol, polish, r=None):
 
 
 def newton(tp, M: int, K: int, V, *, tol: float, max_iter: int, check_singular: bool = False,
-           polish: bool = True, factor=None, e_val=None) -> NewtonResult:
+           polish: bool = True, factor=None, e_val=None, first=None) -> NewtonResult:
     """Newton's method for the shooting equations of ``tp`` (a :class:`~.model.TwoPoint`) on M × K steps.
 
     ``factor`` is an earlier factorisation to try chord steps with first;
-    ``e_val`` replaces the end values (endpoint continuation).
+    ``e_val`` replaces the end values (endpoint continuation);
+    ``first`` = (nodes, end states, transition matrices) already computed on this mesh
+    (:func:`~.globalise.first_mesh`), used if the first linearisation is at those very nodes.
     """
     cp = tp.cp
     kern = cp.model.kernels(M)
@@ -370,8 +372,14 @@ def newton(tp, M: int, K: int, V, *, tol: float, max_iter: int, check_singular: 
         g0 = None if gfun is None else np.asarray(gfun(Vt[:, 0], cp.p)[0]).ravel()
         return residual(Vt, xe, S, s_val, E, e_val, g0)
 
+    known = [first]
+
     def linearise(Vt):
-        xe, _, Jseg = kern.propagate(Vt, cp.p, h, K, jac=True)
+        if known[0] is not None and np.array_equal(known[0][0], Vt):
+            _, xe, Jseg = known[0]
+        else:
+            xe, _, Jseg = kern.propagate(Vt, cp.p, h, K, jac=True)
+        known[0] = None
         if gfun is None:
             return xe, Jseg, None, None
         g0, D0 = gfun(Vt[:, 0], cp.p)
