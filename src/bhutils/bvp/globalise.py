@@ -2,17 +2,20 @@
 
 :func:`refine` takes the shooting nodes of one seed through
 
-1. a global phase: Newton on a coarse integration mesh (half the steps), with
+1. the first mesh (:func:`first_mesh`): the default segments, doubled while a
+   segment's transition matrix at the seed amplifies by more than
+   :data:`SEGMENT_GROWTH`;
+2. a global phase: Newton on a coarse integration mesh (half the steps), with
    the singular-start test;
-2. for seeds that are far from an extremal (random and user guesses), endpoint
+3. for seeds that are far from an extremal (random and user guesses), endpoint
    continuation when Newton alone fails (:func:`continuation`): an exact
    extremal through a perturbed initial state, whose end values are moved to
    the requested ones in adaptive steps;
-3. the accurate phase: Newton on the full mesh, then the steps per segment
+4. the accurate phase: Newton on the full mesh, then the steps per segment
    doubled until the integration-error estimate (:func:`defect`, each segment
    integrated with K and 2K steps) is below tol/10, reusing the last
    factorisation for chord steps;
-4. escalation: if any of this fails, the same seed is tried again with twice
+5. escalation: if any of this fails, the same seed is tried again with twice
    the segments (shorter segments keep the shooting map nearer to linear), up
    to ``max_segments``.  The driver also escalates an attempt whose
    verification fails.
