@@ -297,8 +297,8 @@ def step(Jseg, r, V, n, M, S, E, D0=None):
     return (*_full_step(J, r, V, Js), J, None)
 
 
-def _lm_solver(J):
-    """``lam ↦ δ`` solving (JᵀJ + λ diag(JᵀJ)) δ = −Jᵀr for the dense J, through its sparse form.
+def _lm_solver(Js):
+    """``lam ↦ δ`` solving (JᵀJ + λ diag(JᵀJ)) δ = −g for the sparse shooting Jacobian Js (g = Jsᵀ r).
 
     JᵀJ of the block-bidiagonal shooting Jacobian is block tridiagonal: a sparse LU costs O(M n³)
     where the dense normal equations cost O(M³ n³) (seconds per trial λ at 128 segments of 24 states).
@@ -306,7 +306,6 @@ def _lm_solver(J):
     import scipy.sparse as sps
     import scipy.sparse.linalg as spl
 
-    Js = sps.csc_matrix(J)
     JtJ = (Js.T @ Js).tocsc()
     d = np.maximum(JtJ.diagonal(), 1e-12)
 
@@ -414,12 +413,12 @@ def _newton_loop(V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n
             out.V, out.residual = V, np.inf
             out.reason = "the integration overflowed (non-finite states)"
             return out
-        rn = float(np.max(np.abs(r)))
+        rn, scaled = float(np.max(np.abs(r))), norm(r, V)
         out.V, out.residual = V, rn
-        if norm(r, V) <= tol:
+        if scaled <= tol:
             delta, _, _, _, factor = step(Jseg, r, V, n, M, S, E, D0)
             out.factor = factor
-            if polish and norm(r, V) > 1e-3 * tol and it < max_iter:
+            if polish and scaled > 1e-3 * tol and it < max_iter:
                 # One more Newton step: quadratic convergence takes the residual to round-off.
                 Vt = V + delta.reshape(n, M, order="F")
                 rt = evaluate(Vt)
@@ -434,7 +433,7 @@ def _newton_loop(V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n
         if len(history) > 6 and rn > 0.5 * history[-5]:
             out.reason = f"Newton stalled at residual {rn:.3g} (a local minimum of the mismatch)"
             return out
-        delta, rank, unexplained, J, factor = step(Jseg, r, V, n, M, S, E, D0)
+        delta, rank, unexplained, _, factor = step(Jseg, r, V, n, M, S, E, D0)
         out.factor = factor
         r2 = float(r @ r)
         if it == 0 and check_singular and unexplained > 1e-6:
@@ -465,11 +464,12 @@ def _newton_loop(V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n
                 out.V, out.residual, out.iterations = V, rn_c, it + 1
                 return out
         if not accepted:
-            # Levenberg–Marquardt fallback on the same linearisation.
-            if J is None:
-                J = assemble_jacobian(Jseg, n, M, S, E, D0)
-            lm = _lm_solver(J)
-            g = J.T @ r
+            # Levenberg–Marquardt fallback on the same linearisation, built sparse from its blocks (a
+            # dense J, if the step made one, would only be converted; its zeros dropped, as that did).
+            Js = sparse_jacobian(Jseg, n, M, S, E, D0)
+            Js.eliminate_zeros()
+            lm = _lm_solver(Js)
+            g = Js.T @ r
             lam = 1e-3
             for _ in range(6):
                 try:

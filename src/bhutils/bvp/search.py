@@ -88,6 +88,15 @@ def plan(tp, guess, opts) -> tuple[list, str]:
     return out, note
 
 
+#: The strategy of an attempt recorded for a seed that repeats an earlier collocation minimum.
+_TWIN = "same collocation minimum as"
+
+
+def _is_twin(att) -> bool:
+    """The attempt stands for a seed that repeated an earlier one (:meth:`Search._twin`), not refined itself."""
+    return att.strategy.startswith(_TWIN)
+
+
 class Search:
     """The attempts and verified extremals of one two-point problem ``tp`` under ``opts``."""
 
@@ -131,7 +140,7 @@ class Search:
             self.attempts.append(Attempt(seed=seed, V=twin.V, M=twin.M, K=twin.K, ok=False,
                                          cost=twin.cost if twin.ok else float("nan"),
                                          reason="" if twin.ok else f"as {twin.source.label}: {twin.reason}",
-                                         strategy=f"same collocation minimum as {twin.source.label}"))
+                                         strategy=f"{_TWIN} {twin.source.label}"))
             self._report(None, "same collocation minimum as an earlier seed")
             return None
         best = self._best_cost()
@@ -208,7 +217,8 @@ class Search:
         return (id(tp.cp), tp.T, ends, seed.kind, seed.label, seed.index, seed.cost, use_continuation)
 
     def _escalate(self, i: int) -> None:
-        """The failed collocation seed of attempt i, again as the random seed of its index with continuation."""
+        """The failed collocation seed of attempt i, if it still matters: its fine collocation, then the
+        random seed of its index with continuation."""
         tp, opts = self.tp, self.opts
         att = self.attempts[i]
         seed = att.origin
@@ -285,7 +295,7 @@ class Search:
         for a in self.attempts:
             s = a.source
             if getattr(s, "kind", None) == "collocation" and s.cost is not None and a.M > 0 and \
-                    not a.strategy.startswith("same collocation minimum") and \
+                    not _is_twin(a) and \
                     abs(s.cost - seed.cost) <= 1e-4 * (1 + abs(seed.cost)) and s.X.shape == seed.X.shape and \
                     np.max(np.abs(s.X[rows] - seed.X[rows]) / (1 + np.abs(s.X[rows]))) < 1e-3:
                 return a
@@ -302,7 +312,7 @@ class Search:
         for a in self.attempts:
             s = a.source
             if getattr(s, "kind", None) != "collocation" or s.cost is None or \
-                    a.strategy.startswith("same collocation minimum"):
+                    _is_twin(a):
                 continue
             # The finest collocation of that origin that was refined estimates its cost best: a coarse
             # 3-interval cost can be far off where the motion is rich (a long arm's: 168 for 959).
@@ -371,7 +381,7 @@ class Search:
         good = [a for a in self.attempts if a.ok]
         if best.converged:
             same = [a for a in good if abs(a.cost - best.attempt_cost) <= 1e-7 * (1 + abs(best.attempt_cost))]
-            twins = [a for a in self.attempts if a.strategy.startswith("same collocation minimum")
+            twins = [a for a in self.attempts if _is_twin(a)
                      and abs(a.cost - best.attempt_cost) <= 1e-7 * (1 + abs(best.attempt_cost))]
             if len(same) + len(twins) < 2:
                 best.flags = sorted(set(best.flags) | {"not-confirmed-minimum"})

@@ -305,17 +305,17 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
             seeds.append(None)
             continue
 
-        def refine(finer=None, i=i, dsol=dsol):
+        def refine(n_intervals=None, i=i, dsol=dsol):
             # The 4× finer grid by default; a finer one (FINE_INTERVALS) is the search's last step
             # before random continuation, and is solved to the cross-check's tolerance.
-            N = 4 * intervals if finer is None else finer
-            tol_N = min(tol, 1e-8) if finer is None else 1e-10
+            N = 4 * intervals if n_intervals is None else n_intervals
+            tol_N = min(tol, 1e-8) if n_intervals is None else 1e-10
             fine = collocate(tp, prob=prob, intervals=N, tol=tol_N, seed=seed, guess=dsol)[0]
             if fine is None:
                 return None
             g2 = np.linspace(0.0, tp.T, 8 * N + 1)
             X2 = _seed_states(tp, fine, g2)
-            label = f"collocation {i} (4× finer)" if finer is None else f"collocation {i} ({N} intervals)"
+            label = f"collocation {i} (4× finer)" if n_intervals is None else f"collocation {i} ({N} intervals)"
             return None if X2 is None else Seed(label=label, kind="collocation", t=g2,
                                                 X=X2, cost=fine.attempt_cost, index=i, boundary=on_boundary(fine))
 
