@@ -104,3 +104,73 @@ def test_the_chart_edges_are_det_psi_and_the_poles_of_psi_and_phi():
     assert chart_edges(car.basis) == [sp.cos(phi)]  # det Ψ = 1, but θ̇ = tan φ v
     assert [sp.simplify(f**2 - sp.cos(theta) ** 2) for f in chart_edges(body.basis)] == [0]
     assert chart_edges(heis.basis) == []  # constant det Ψ, polynomial Ψ and Φ: no edge
+
+
+def test_edge_probes_start_on_the_margin_and_find_the_edge_motion():
+    """The probes' paths pass through points where an edge function equals the chart's margin."""
+    from bhutils.direct import _edge_points, _prepare, _transcription, collocation_edge_probes
+
+    car = E.car()
+    S = kinematic_optimal_control(car.basis, car.cost)
+    prob = direct_problem(S)
+    end = {**car.end, **{c: CAR_END[str(c)] for c in car.basis.q}}
+    _, Tf, x0, xT, values = _prepare(prob, car.T, car.start, end, None, None, None, None)
+    tr = _transcription(prob, values, Tf, x0, xT, 3, 3, 1e-2, 3000, None, None, True)
+    tr.set_endpoints(x0, xT)
+    sign, margin = tr.chart_bounds
+    points = _edge_points(prob, tr, x0, xT, np.pi)
+    assert len(points) == 2  # φ to +π/2 and to −π/2, from the midpoint
+    phi = list(prob.states).index(car.basis.q[3])
+    for _, x in points:
+        assert abs(np.cos(x[phi])) == pytest.approx(margin[0], rel=1e-3)  # interpolated between samples
+        assert np.delete(x, phi) == pytest.approx(np.delete(0.5 * (x0 + xT), phi))
+    probes = collocation_edge_probes(prob, car.T, car.start, end, intervals=12, tol=1e-8)
+    assert [w for w, _ in probes] == [w for w, _ in points]
+    # One probe's collocation stays on the edge, and it is cheaper than any extremal inside.
+    pressed = [s for _, s in probes if s is not None and on_boundary(s)]
+    assert pressed and min(s.attempt_cost for s in pressed) < 4.7
+    heis = E.heisenberg()
+    assert collocation_edge_probes(kinematic_optimal_control(heis.basis, heis.cost), heis.T, heis.start,
+                                   heis.end) == []
+
+
+# A draw of benchmarks/robustness.py (car, seed 2026, draw 8): no random start of the seeding multistart
+# comes near φ = π/2, where the cheapest motion turns.
+CAR_END = {"x": 0.05894588461736139, "y": -0.5839008784049895, "theta": 0.8429049848850552,
+           "phi": 0.33299552959090506}
+
+
+def test_the_edge_probes_flag_a_cheaper_motion_that_the_multistart_missed():
+    car = E.car()
+    S = kinematic_optimal_control(car.basis, car.cost)
+    end = {**car.end, **{c: CAR_END[str(c)] for c in car.basis.q}}
+    with pytest.warns(UserWarning, match="cheaper-at-singularity"):
+        sol = solve(S, car.T, car.start, end)
+    assert sol.converged and "cheaper-at-singularity" in sol.flags
+    edge = [c for c in sol.info["cheaper_seeds"] if c["where"] == "chart's edge"]
+    assert any(c["seed"].startswith("edge probe") and c["cost"] < sol.cost for c in edge)
+    assert "edge probe" in sol.info["seeding"]
+
+
+def test_edge_evidence_survives_a_stage_that_replaces_the_solution():
+    """The rescue, the cross-check and the representatives keep the seeds' edge minima."""
+    from types import SimpleNamespace
+
+    from bhutils.bvp.search import flag_cheaper_edge
+
+    def sol(cost, converged=True, minima=()):
+        return SimpleNamespace(converged=converged, cost=cost, flags=[],
+                               info={"edge_minima": [{"seed": f"s{c}", "cost": c} for c in minima]})
+
+    failed = sol(float("nan"), converged=False, minima=(4.7, 9.0))
+    second = sol(7.9)
+    flag_cheaper_edge(second, failed)
+    assert second.flags == ["cheaper-at-singularity"]
+    assert second.info["cheaper_seeds"] == [{"seed": "s4.7", "cost": 4.7, "where": "chart's edge"}]
+    assert len(second.info["edge_minima"]) == 2
+    same = sol(4.7)
+    flag_cheaper_edge(same, failed)  # equal cost (within 1e-6) is no evidence
+    assert same.flags == [] and "cheaper_seeds" not in same.info
+    unconverged = sol(7.9, converged=False)
+    flag_cheaper_edge(unconverged, failed)
+    assert unconverged.flags == []

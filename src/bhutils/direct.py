@@ -1094,6 +1094,79 @@ def collocation_starts(problem, T, start, end, *, parameters=None, intervals: in
     return out
 
 
+def collocation_edge_probes(problem, T, start, end, *, parameters=None, intervals: int = 3, tol: float = 1e-2,
+                            reach: float = np.pi, limit: int = 4, degree: int = 3, max_iter: int = 3000) -> list:
+    """Collocations (``chart=True``) started from paths that visit the chart's edge: [(where, Solution or None)].
+
+    From the midpoint of the end states, each coordinate is moved alone, both ways and by at most
+    ``reach``, to where an edge function f of the chart (:func:`chart_edges`) first comes down to
+    the margin that ``chart=True`` keeps (abs f = :data:`CHART_MARGIN` times its larger end value):
+    the falling disc's tilt θ to 0 or π, the car's steering angle φ to ±π/2.  The ``limit``
+    nearest such points are kept.  For each, the collocation starts from the piecewise-linear
+    path start → point (at T/2) → end, and its minimum is returned as by
+    :func:`collocation_starts`.  An edge that the midpoint is already beyond, or that no single
+    coordinate reaches, gives no probe; a problem without chart edges gives none at all.
+    """
+    prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, None, None, None)
+    # The seeding's own transcription (cached): it knows the chart's edges, if there are any.
+    tr = _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, None, None, True)
+    if tr.chart is None:
+        return []
+    out = []
+    with tr.lock:
+        tr.set_endpoints(x0, xT)
+        for where, xs in _edge_points(prob, tr, x0, xT, float(reach))[: int(limit)]:
+            def path(t, xs=xs):
+                tau = np.atleast_1d(np.asarray(t, dtype=float)) / Tf
+                a, b = np.clip(2 * tau, 0, 1)[None], np.clip(2 * tau - 1, 0, 1)[None]
+                return np.where(tau[None] <= 0.5, x0[:, None] * (1 - a) + xs[:, None] * a,
+                                xs[:, None] * (1 - b) + xT[:, None] * b)
+
+            (res, st, el), = _run_starts(tr, 1, path, 0, 0.0)
+            if not st.get("success", False):
+                out.append((where, None))
+                continue
+            sol = tr.package(res, st, el, {}, start, end, None, details=False)
+            sol.attempt_cost = float(res["f"])
+            sol.info["chart_slack"] = tr.chart_slack(np.array(res["x"]).ravel())
+            out.append((where, sol))
+    return out
+
+
+def _edge_points(prob, tr, x0, xT, reach: float) -> list:
+    """[(label, state vector)] on the chart's margin, nearest the midpoint first (see collocation_edge_probes).
+
+    Each edge function is sampled along the move on 257 points and the crossing of the margin
+    placed by linear interpolation between the two samples around it: a probe point is the
+    middle of a guess, and needs no more accuracy than that.
+    """
+    chart = tr.chart
+    sign, margin = tr.chart_bounds
+    active = np.nonzero((sign != 0) & (margin > 0))[0]
+    states = list(prob.states)
+    xm = 0.5 * (x0 + xT)
+    steps = np.linspace(0.0, reach, 257)
+    along = chart.map(len(steps))
+    found = []
+    for c in prob.basis.q:
+        j = states.index(c)
+        for way in (1.0, -1.0):
+            X = np.repeat(xm[:, None], len(steps), axis=1)
+            X[j] += way * steps
+            side = sign[:, None] * np.array(along(X)) - margin[:, None]  # > 0 inside the margin
+            for e in active:
+                out = np.nonzero(side[e] <= 0)[0]
+                if len(out) == 0 or out[0] == 0:
+                    continue
+                k = out[0]
+                a = steps[k - 1] + (steps[k] - steps[k - 1]) * side[e, k - 1] / (side[e, k - 1] - side[e, k])
+                xq = xm.copy()
+                xq[j] += way * a
+                found.append((a, f"edge {e} via {symbol_name(c)} {'+' if way > 0 else '-'}{a:.3g}", xq))
+    found.sort(key=lambda f: f[0])
+    return [(where, x) for _, where, x in found]
+
+
 def direct_converged_cost(
     problem,
     T: float | None = None,

@@ -15,7 +15,7 @@ from .diagnosis import explain, nonholonomic_rank, precheck
 from .model import TwoPoint, compile
 from .options import DEFAULT_STARTS, SolveOptions
 from .scipy_path import solve_scipy
-from .search import Search, plan
+from .search import Search, flag_cheaper_edge, plan
 
 __all__ = ["solve", "SolutionWarning"]
 
@@ -107,7 +107,8 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
         # Only a cheaper extremal replaces it: the same one reached again by more seeds is still
         # not shown to be the minimum, and keeps its flag.
         if second.converged and second.cost < sol.cost * (1 - 1e-9):
-            sol = second
+            sol, first = second, sol
+            flag_cheaper_edge(sol, first)
         sol.info["widened"] = record
     if _should_rescue(sol, guess, opts):
         sol = _rescue_with_direct(tp, sol, opts, memo)
@@ -170,6 +171,7 @@ def _rescue_with_direct(tp, sol, opts, memo) -> Solution:
         return sol
     # One seed reached it: nothing confirms it is the cheapest extremal.
     second.flags = sorted(set(second.flags) | {"not-confirmed-minimum"})
+    flag_cheaper_edge(second, sol)
     second.info["rescue"] = {**record, "verdict": "seeded from a fine direct collocation after every seed failed",
                              "failed_seeds": sol.info.get("attempts")}
     return second
@@ -196,6 +198,7 @@ def _cross_check_with_direct(tp, sol, opts) -> Solution:
         second.representative = sol.representative
         second.info["direct_check"] = {**record, "verdict": "restarted from the direct solution",
                                        "cost_after": second.cost}
+        flag_cheaper_edge(second, sol)
         return second
     rel = (sol.cost - ref.attempt_cost) / (1.0 + abs(ref.attempt_cost))
     after = f"; Newton restarted from it reached {second.attempt_cost:.10g}" if np.isfinite(second.attempt_cost) else ""

@@ -34,6 +34,7 @@ import numpy as np
 import sympy as sp
 
 from .model import TwoPoint
+from .search import flag_cheaper_edge
 
 __all__ = ["candidates", "search", "COARSE_MARGIN"]
 
@@ -165,6 +166,8 @@ def search(tp, ends: list, solve_one, opts):
         if 0 not in solved:
             solved[0] = solve_one(TwoPoint.build(tp.cp, tp.T, tp.start, ends[0]))
     sol = solved[best]
+    # Every representative is the same configuration: an edge motion to any of them is cheaper for it.
+    flag_cheaper_edge(sol, *(solved[i] for i in solved if i != best))
     literal = next((e["cost"] for e in record if e["literal"]), None)
     sol.representative = {"end": dict(ends[best]), "literal_end": dict(ends[0]), "is_literal": best == 0,
                           "literal_cost": literal, "candidates": record, "time": time.perf_counter() - t0,

@@ -49,7 +49,7 @@ from .globalise import Attempt, refine
 from .options import DEFAULT_STARTS
 from .result import build_solution, trajectory
 
-__all__ = ["Search", "plan"]
+__all__ = ["Search", "plan", "flag_cheaper_edge"]
 
 #: A collocation seed costlier than the best extremal by more than this (or the observed error) is not refined.
 SKIP_MARGIN = 0.10
@@ -81,11 +81,42 @@ def plan(tp, guess, opts) -> tuple[list, str]:
         s = seeds[i] if i < len(seeds) else None
         out.append((s, False) if s is not None else
                    (seeding.random_seed(tp, i, seed=opts.seed, amplitude=opts.amplitude), True))
+    if opts.seeding == "collocation" and seeds:
+        probes = seeding.edge_probe_seeds(tp, intervals=opts.collocation_intervals, tol=opts.collocation_tol,
+                                          seed=opts.seed)
+        out += [(s, False) for s in probes]
+        if probes:
+            note += f", {len(probes)} edge probe(s)"
     # Cheapest collocation minimum first: it usually holds the answer, and it sets the bar for the others.
     # Seeds on the chart's edge last: Newton cannot converge to a motion there.
     out.sort(key=lambda sc: (sc[0].boundary, sc[0].cost is None, sc[0].cost if sc[0].cost is not None else 0.0,
                              sc[0].index))
     return out, note
+
+
+def flag_cheaper_edge(sol, *sources) -> None:
+    """Flag ``sol`` "cheaper-at-singularity" if a collocation minimum on the chart's edge recorded in
+    ``sources`` (Solutions of earlier stages of the same call: their ``info["edge_minima"]``) is cheaper.
+
+    The stage that replaces a Solution (Newton seeded by a fine direct collocation after every
+    seed failed, a cross-check's restart, the best of several representatives) starts from a
+    guess and makes no collocation seeds of its own; without this, the evidence that the seeds
+    found would be lost with the Solution that carried it.
+    """
+    if not sol.converged:
+        return
+    minima = [m for src in sources if src is not None for m in src.info.get("edge_minima", [])]
+    have = sol.info.setdefault("edge_minima", [])
+    have += [m for m in minima if m not in have]
+    cheaper = [m for m in have if m["cost"] < sol.cost * (1 - 1e-6)]
+    if not cheaper:
+        return
+    sol.flags = sorted(set(sol.flags) | {"cheaper-at-singularity"})
+    record = sol.info.setdefault("cheaper_seeds", [])
+    for m in cheaper:
+        entry = {"seed": m["seed"], "cost": m["cost"], "where": "chart's edge"}
+        if entry not in record:
+            record.append(entry)
 
 
 #: The strategy of an attempt recorded for a seed that repeats an earlier collocation minimum.
@@ -329,6 +360,23 @@ class Search:
             best.info["cheaper_seeds"] = record
         return flags
 
+    def edge_minima(self) -> list:
+        """The collocation minima that press against the chart's edge, as [{"seed", "cost"}] (finest cost).
+
+        Kept on the Solution (``info["edge_minima"]``) whether or not an extremal was verified, so
+        that a later stage which replaces the Solution (the driver's rescue, the cross-check, the
+        representatives) still knows what the edge costs (:func:`flag_cheaper_edge`).
+        """
+        out = []
+        for a in self.attempts:
+            s = a.source
+            if getattr(s, "kind", None) != "collocation" or s.cost is None or _is_twin(a):
+                continue
+            c = a.finest if a.finest is not None else s
+            if (s.boundary or a.edge) and not (a.ok and a.cost <= c.cost * (1 + self._margin)):
+                out.append({"seed": c.label, "cost": float(c.cost)})
+        return out
+
     # ------------------------------------------------------------------ stage 2: extremals → one verified
     def _verified(self, att: Attempt):
         """(attempt, verified Solution or None); a failed verification escalates to 2× segments and steps."""
@@ -397,6 +445,7 @@ class Search:
         chosen = self.attempts[best_i] if best_i is not None else None
         best.extremals = [{"cost": a.cost, "seed": a.seed.label, "verified": a is chosen,
                            "solution": best if a is chosen else self._solution(a, verify=False)} for a in distinct]
+        best.info["edge_minima"] = self.edge_minima()
         best.info.update(seeds=len(self.attempts), converged_seeds=len(good), singular_starts=self.singular,
                          attempts=[a.log() for a in self.attempts],
                          iterations=sum(a.iterations for a in self.attempts), distinct_extremals=len(distinct))

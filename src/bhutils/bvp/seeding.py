@@ -39,7 +39,8 @@ from ..errors import BHError, ShapeError
 from ..solution import Solution
 from ..validation import guess_array, symbol_name
 
-__all__ = ["Seed", "recover", "from_guess", "random_seed", "collocation_seeds", "derivative"]
+__all__ = ["Seed", "recover", "from_guess", "random_seed", "collocation_seeds", "edge_probe_seeds",
+           "derivative"]
 
 
 @dataclass
@@ -294,37 +295,78 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
         starts = collocate(tp, prob=prob, intervals=intervals, tol=tol, starts=count, seed=seed)
     except (BHError, TypeError, ValueError) as exc:
         return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
-    grid = np.linspace(0.0, tp.T, 8 * max(intervals, 8) + 1)
-    seeds = []
-    for i, dsol in enumerate(starts):
-        if dsol is None:
-            seeds.append(None)
-            continue
-        X = _seed_states(tp, dsol, grid)
-        if X is None:
-            seeds.append(None)
-            continue
-
-        def refine(n_intervals=None, i=i, dsol=dsol):
-            # The 4× finer grid by default; a finer one (FINE_INTERVALS) is the search's last step
-            # before random continuation, and is solved to the cross-check's tolerance.
-            N = 4 * intervals if n_intervals is None else n_intervals
-            tol_N = min(tol, 1e-8) if n_intervals is None else 1e-10
-            fine = collocate(tp, prob=prob, intervals=N, tol=tol_N, seed=seed, guess=dsol)[0]
-            if fine is None:
-                return None
-            g2 = np.linspace(0.0, tp.T, 8 * N + 1)
-            X2 = _seed_states(tp, fine, g2)
-            label = f"collocation {i} (4× finer)" if n_intervals is None else f"collocation {i} ({N} intervals)"
-            return None if X2 is None else Seed(label=label, kind="collocation", t=g2,
-                                                X=X2, cost=fine.attempt_cost, index=i, boundary=on_boundary(fine))
-
-        seeds.append(Seed(label=f"collocation {i}", kind="collocation", t=grid, X=X, cost=dsol.attempt_cost,
-                          index=i, refine=refine, boundary=on_boundary(dsol)))
+    seeds = [None if dsol is None else _collocation_seed(tp, prob, dsol, i, f"collocation {i}", intervals=intervals,
+                                                         tol=tol, seed=seed)
+             for i, dsol in enumerate(starts)]
     edge = sum(s is not None and s.boundary for s in seeds)
     note = (f"collocation seeds (LG3, {intervals} intervals, IPOPT tol {tol:g}, {count} start(s), "
             f"{sum(s is not None for s in seeds)} converged" + (f", {edge} at the chart's edge" if edge else "") + ")")
     return seeds, note
+
+
+def _collocation_seed(tp, prob, dsol, i: int, label: str, *, intervals: int, tol: float, seed: int):
+    """The Seed of one collocation minimum ``dsol`` (None if its states cannot be recovered), with its
+    ``refine``: the same collocation on a finer grid, warm-started from it."""
+    grid = np.linspace(0.0, tp.T, 8 * max(intervals, 8) + 1)
+    X = _seed_states(tp, dsol, grid)
+    if X is None:
+        return None
+
+    def refine(n_intervals=None):
+        # The 4× finer grid by default; a finer one (FINE_INTERVALS) is the search's last step
+        # before random continuation, and is solved to the cross-check's tolerance.
+        N = 4 * intervals if n_intervals is None else n_intervals
+        tol_N = min(tol, 1e-8) if n_intervals is None else 1e-10
+        fine = collocate(tp, prob=prob, intervals=N, tol=tol_N, seed=seed, guess=dsol)[0]
+        if fine is None:
+            return None
+        g2 = np.linspace(0.0, tp.T, 8 * N + 1)
+        X2 = _seed_states(tp, fine, g2)
+        how = "4× finer" if n_intervals is None else f"{N} intervals"
+        return None if X2 is None else Seed(label=f"{label} ({how})", kind="collocation", t=g2,
+                                            X=X2, cost=fine.attempt_cost, index=i, boundary=on_boundary(fine))
+
+    return Seed(label=label, kind="collocation", t=grid, X=X, cost=dsol.attempt_cost, index=i, refine=refine,
+                boundary=on_boundary(dsol))
+
+
+# --------------------------------------------------------------------------- edge probes
+#: Edge probes made at most per solve (the nearest points; see :func:`bhutils.direct.collocation_edge_probes`).
+EDGE_PROBES = 4
+#: Index of the first edge probe: apart from the multistart's, so that no ``starts`` shares it.
+EDGE_PROBE_INDEX = 1000
+
+
+def edge_probe_seeds(tp, *, intervals: int, tol: float, seed: int) -> list:
+    """Collocation seeds whose start visits the chart's edge: the minima an interior multistart misses.
+
+    A random start of the multistart stays near the straight path between the ends, but the
+    cheapest motion may press against the chart's edge, where an angle of the coordinates makes
+    a quasi-velocity cheap (the falling disc tilted flat turns its heading for almost nothing).
+    :func:`bhutils.direct.collocation_edge_probes` starts the coarse collocation from paths
+    through points on the chart's margin.  The probes do not depend on ``starts``
+    (index :data:`EDGE_PROBE_INDEX` on), so the seeds of ``starts=k`` stay a subset of those of
+    ``starts=k+1``.  A probe that ends inside the chart is an ordinary seed; one on the edge is
+    the evidence behind the flag ``"cheaper-at-singularity"`` (:mod:`.search`).
+    """
+    from .. import direct
+
+    try:
+        prob = direct.direct_problem(tp.system)
+        start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
+        probes = direct.collocation_edge_probes(prob, tp.T, start, end, parameters=tp.cp.parameters,
+                                                intervals=intervals, tol=tol, reach=max(np.pi, 2.0 * tp.scale),
+                                                limit=EDGE_PROBES)
+    except (BHError, TypeError, ValueError):
+        return []
+    seeds = []
+    for j, (where, dsol) in enumerate(probes):
+        s = None if dsol is None else _collocation_seed(tp, prob, dsol, EDGE_PROBE_INDEX + j,
+                                                        f"edge probe {j} ({where})", intervals=intervals,
+                                                        tol=tol, seed=seed)
+        if s is not None:
+            seeds.append(s)
+    return seeds
 
 
 #: Intervals of the fine collocation that a failed seed that matters is refined to before random continuation
