@@ -143,7 +143,7 @@ def run(names, draws: int, seed: int = 2026):
                     flagged_misses += 1
             if sol is not None:
                 rec.update(cost=sol.cost if sol.converged else None, flags=list(sol.flags))
-            rec["verdict"] = verdict
+            rec["verdict"], rec["time"] = verdict, times[-1]
             counts[verdict] += 1
             print(f"{name} draw {d}: {verdict} (cost {rec.get('cost')}, reference {ref})", file=sys.stderr, flush=True)
             records.append(rec)

@@ -492,6 +492,57 @@ def test_an_edge_seed_is_judged_by_its_finer_collocation(heis, monkeypatch):
     assert sol.info["attempts"][1]["strategy"].startswith("not refined")
 
 
+def test_an_edge_probe_that_stays_at_the_edge_is_never_a_newton_start(heis, monkeypatch):
+    """Even while no extremal is known (the multistart's seed failed first), a probe whose 4× finer
+    collocation still presses against the chart's edge is kept as evidence, not refined by Newton."""
+    from dataclasses import replace
+
+    from bhutils.bvp import search, seeding
+
+    ex, cp = heis
+    real = seeding.collocation_seeds
+    refined = []
+
+    def one_useless_seed(tp, count, **kw):
+        seeds, note = real(tp, 1, **kw)
+        s0 = seeds[0]
+
+        def refine(finer=None):  # useless 4× finer; the fine collocation after every seed is the real one
+            out = s0.refine(finer)
+            return out if finer is not None else _useless(out, refine=None)
+
+        return [_useless(s0, refine=refine)], note
+
+    def one_edge_probe(tp, **kw):
+        s0 = real(tp, 1, intervals=kw["intervals"], tol=kw["tol"], seed=kw["seed"])[0][0]
+
+        def refine(finer=None):
+            return replace(s0.refine(finer), label="edge probe 0 (4× finer)", index=seeding.EDGE_PROBE_INDEX,
+                           boundary=True, cost=0.5 * s0.cost)
+
+        return [replace(s0, label="edge probe 0", index=seeding.EDGE_PROBE_INDEX, refine=refine, boundary=True)]
+
+    real_refine = search.refine
+
+    def recording_refine(tp, seed, *a, **k):
+        refined.append(seed.label)
+        return real_refine(tp, seed, *a, **k)
+
+    monkeypatch.setattr(seeding, "collocation_seeds", one_useless_seed)
+    monkeypatch.setattr(seeding, "edge_probe_seeds", one_edge_probe)
+    monkeypatch.setattr(search, "refine", recording_refine)
+    with pytest.warns(UserWarning, match="cheaper-at-singularity"):
+        sol = solve(cp, 1.0, ex.start, ex.end, starts=1, max_segments=32)
+    assert sol.converged and abs(sol.cost - math.pi) <= 1e-9 * math.pi  # the multistart seed's escalation
+    assert sol.info["attempts"][0]["seed"] == f"collocation 0 ({seeding.FINE_INTERVALS} intervals)"
+    assert not any(label.startswith("edge probe") for label in refined)
+    probe = [a for a in sol.info["attempts"] if a["seed"] == "edge probe 0"]
+    assert probe and probe[0]["strategy"].startswith("not refined")
+    assert sol.info["cheaper_seeds"] == [{"seed": "edge probe 0 (4× finer)", "cost": pytest.approx(0.5 * sol.cost,
+                                                                                                 rel=1e-3),
+                                          "where": "chart's edge"}]
+
+
 @pytest.mark.parametrize("name", ["heisenberg", "vertical_disc", "falling_disc"])
 def test_minimal_and_classical_forms_give_the_same_cost(name):
     """Theorem 1 (2n), Pontryagin (2n) and Lagrange multipliers (2n + m, mass-matrix form) through `solve`.

@@ -2,7 +2,8 @@
 
 :class:`Search` keeps the attempts of one two-point problem.
 
-1. **Refine** (:meth:`Search.refine_all`).  Seeds are taken in the order of
+1. **Refine** (:meth:`Search.refine_all`).  Seeds (the multistart's and the
+   edge probes, :func:`.seeding.edge_probe_seeds`) are taken in the order of
    their own cost estimate (collocation seeds, cheapest first; the others in
    index order) through the globalisation (:func:`.globalise.refine`).  A seed
    whose Newton run fails escalates: its own finer version (a 4× finer
@@ -17,7 +18,8 @@
    hold the cheapest extremal.  A collocation minimum pressed against the
    chart's edge (det Ψ = 0 or a pole of Ψ or Φ, where the necessary
    conditions break down) comes after every interior seed.  Once an extremal
-   is known, only its 4× finer collocation is made: if that leaves the edge,
+   is known, and for an edge probe always, only its 4× finer collocation is
+   made: if that leaves the edge,
    it is refined as an interior seed; if not, its cost is kept for the flags
    and Newton is not tried (it cannot converge to a motion on that edge).
 2. **Verify** (:meth:`Search.result`).  Converged attempts are verified
@@ -31,7 +33,9 @@
    cheaper than it led to no extremal, ``"cheaper-at-singularity"`` when a
    collocation minimum on the chart's edge is cheaper (the infimum may not be
    attained inside the chart), ``"costlier-than-seed"`` when it is clearly
-   costlier than its own seed.
+   costlier than its own seed.  The edge minima are kept on the Solution
+   (``info["edge_minima"]``), so that a later stage of the driver that
+   replaces it still flags them (:func:`flag_cheaper_edge`).
 
 Adding seeds can only add converged attempts, and the cheapest verified one is
 returned, so ``starts=k+1`` never returns a costlier extremal than ``starts=k``.
@@ -175,9 +179,11 @@ class Search:
             self._report(None, "same collocation minimum as an earlier seed")
             return None
         best = self._best_cost()
-        if seed.boundary and best is not None:
+        if seed.boundary and (best is not None or seed.index >= seeding.EDGE_PROBE_INDEX):
             # A coarse cost at the edge is a poor estimate either way (7.54 for a 6.15 motion of the
             # falling disc); the 4× finer collocation says whether the seed stays there and what it costs.
+            # An edge probe that stays there is evidence only: Newton cannot converge to a motion on
+            # the edge, and the multistart's seeds have their own escalations.
             finer = self._edge_finer(seed, use_continuation)
             if finer is None or finer.boundary:
                 cost = seed.cost if finer is None else finer.cost

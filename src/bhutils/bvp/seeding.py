@@ -10,6 +10,10 @@ Seeds come, in a fixed order, from
   minimum rather than near any extremal.  Each start that converges is one
   seed, and it carries its own escalation: a finer, tighter collocation
   warm-started from it.
+* **edge probes** (with collocation seeding, where the chart has an edge): the
+  same coarse collocation started from paths through points on the chart's
+  margin (det Ψ = 0 or a pole of Ψ or Φ, :func:`edge_probe_seeds`), which the
+  random starts, near the straight path between the ends, do not reach.
 * **random** smooth paths: the coordinates blend from start to end plus a
   random smooth perturbation (deterministic given ``seed``), used when the
   problem cannot be transcribed or collocation is switched off.
