@@ -174,3 +174,31 @@ def test_edge_evidence_survives_a_stage_that_replaces_the_solution():
     unconverged = sol(7.9, converged=False)
     flag_cheaper_edge(unconverged, failed)
     assert unconverged.flags == []
+
+
+def test_a_collocation_that_passes_through_the_edge_between_its_points_is_no_evidence():
+    """On 12 intervals a plate–ball collocation slips through gimbal lock (cos θ = 0) between its LG
+    points, where chart=True does not look, and costs half of every motion that stays inside; as the
+    grid is refined its cost rises past the interior minimum.  It must not flag the minimum."""
+    import warnings
+
+    ball = E.plate_ball(end=(1, 0.5, 0.3, 0.2, -0.1))
+    S = kinematic_optimal_control(ball.basis, ball.cost)
+    from bhutils.direct import collocation_edge_probes
+
+    probes = dict(collocation_edge_probes(S, ball.T, ball.start, ball.end, intervals=12, tol=1e-8))
+    through = [s for s in probes.values() if s is not None and s.info["chart_crossed"]]
+    assert through and min(s.attempt_cost for s in through) < 9.0  # far below the minimum, 14.3646
+    fine = dict(collocation_edge_probes(S, ball.T, ball.start, ball.end, intervals=32, tol=1e-8))
+    assert all(s is not None and not s.info["chart_crossed"] for s in fine.values())
+    # An end point of benchmarks/solve_times.py (plate_ball, moved end point 3): a multistart seed's 4× finer
+    # collocation slips through too.  Before the crossing check the default warned cheaper-at-singularity.
+    start = dict(zip(ball.basis.q, [0.007537869222837602, -0.004443143040835849, -0.014596139799103552,
+                                    0.00885953360776327, 0.001014172899029036]))
+    end = dict(zip(ball.basis.q, [0.9924096750223582, 0.49943341435327154, 0.31557951337396, 0.21736174063825,
+                                  -0.1056881921316372]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no SolutionWarning
+        sol = solve(S, ball.T, start, end)
+    assert sol.converged and "cheaper-at-singularity" not in sol.flags
+    assert abs(sol.cost - 13.688358561016699) < 1e-8 * sol.cost

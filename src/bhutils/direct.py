@@ -628,6 +628,26 @@ class _Transcription:
         side = (sign[:, None] * d)[active] / margin[active][:, None]
         return float(np.min(side))
 
+    def chart_crossed(self, sol) -> bool | None:
+        """Whether the collocation polynomial of ``sol`` crosses an edge of the chart *between* its points.
+
+        ``chart=True`` bounds the edge functions at the LG points only.  A coarse grid can pass
+        through the edge between two of them, which no motion of the chart does, and then cost far
+        less than any motion that stays inside: the plate–ball's Euler angles through cos θ = 0 on
+        12 intervals, 7.9 for a motion whose cost rises to 22.6 as N doubles to 256.  The
+        interpolant is sampled on 16 points per interval; None without a chart constraint.
+        """
+        if self.chart is None:
+            return None
+        sign, margin = self.chart_bounds
+        active = (sign != 0) & (margin > 0)
+        if not np.any(active):
+            return None
+        t = np.linspace(0.0, self.T, 16 * self.N + 1)
+        X = np.asarray(sol.sol(t), dtype=float)[: self.nx]
+        d = np.array(self.chart.map(len(t))(X))
+        return bool(np.any((sign[:, None] * d)[active] <= 0))
+
     # guesses --------------------------------------------------------------
     def guess_from(self, guess):
         """Decision vector from a guess of the states; controls by least squares on ẋ ≈ f(x, w)."""
@@ -956,7 +976,9 @@ def solve_direct(
         gimbal lock.  Without it a motion may cross an edge between the
         collocation points, which the dynamics q̇ = Φ u do not allow.
         ``info["chart_slack"]`` is the smallest abs(f) along the motion in units of
-        its margin (1: pressed against it).  Ignored when there is no edge.
+        its margin (1: pressed against it), ``info["chart_crossed"]`` True if the
+        collocation polynomial still crosses an edge between the LG points (the
+        grid is too coarse for the motion there).  Ignored when there is no edge.
 
     Returns
     -------
@@ -1008,6 +1030,7 @@ def _collect(tr, attempts, problem, start, end, details, starts, build_time, rai
     res, st, el = attempts[best]
     extra["chart_slack"] = tr.chart_slack(np.array(res["x"]).ravel())
     sol = tr.package(res, st, el, extra, start, end, system, details, verify_tol)
+    sol.info["chart_crossed"] = tr.chart_crossed(sol)
     order = sorted(ok, key=lambda i: costs[i])
     extremals = []
     for i in order:
@@ -1076,7 +1099,9 @@ def collocation_starts(problem, T, start, end, *, parameters=None, intervals: in
     local minimum, not only the distinct ones.  The Solutions carry states,
     ``sol`` and ``attempt_cost`` (the NLP's cost) only; they are not verified.
     With ``chart=True`` (see :func:`solve_direct`) ``info["chart_slack"]`` is the
-    smallest abs(det Ψ) along the motion in units of the margin (≈ 1: pressed against it).
+    smallest abs(det Ψ) along the motion in units of the margin (≈ 1: pressed against it),
+    and ``info["chart_crossed"]`` says whether the polynomial crosses an edge between the
+    collocation points (:meth:`_Transcription.chart_crossed`).
     """
     prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, None, None, None)
     tr = _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, None, None, chart)
@@ -1090,6 +1115,7 @@ def collocation_starts(problem, T, start, end, *, parameters=None, intervals: in
             sol = tr.package(res, st, el, {}, start, end, None, details=False)
             sol.attempt_cost = float(res["f"])
             sol.info["chart_slack"] = tr.chart_slack(np.array(res["x"]).ravel())
+            sol.info["chart_crossed"] = tr.chart_crossed(sol)
             out.append(sol)
     return out
 
@@ -1129,6 +1155,7 @@ def collocation_edge_probes(problem, T, start, end, *, parameters=None, interval
             sol = tr.package(res, st, el, {}, start, end, None, details=False)
             sol.attempt_cost = float(res["f"])
             sol.info["chart_slack"] = tr.chart_slack(np.array(res["x"]).ravel())
+            sol.info["chart_crossed"] = tr.chart_crossed(sol)
             out.append((where, sol))
     return out
 

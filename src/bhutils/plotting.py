@@ -127,6 +127,12 @@ def animation_html(animation, **kwargs):
 
     from IPython.display import HTML
 
+    fig = getattr(animation, "_fig", None)  # matplotlib keeps no public handle on the figure
+    if fig is not None and fig.get_layout_engine() is not None:
+        # The layout once, from the first frame: saving re-runs a constrained or tight layout for every
+        # frame (half of the time of a 40-frame player), although the frames move no axes or labels.
+        fig.canvas.draw()
+        fig.set_layout_engine("none")
     html = animation.to_jshtml(**kwargs)
     html = re.sub(r'<link rel="stylesheet"\s+href="https?://[^"]*font-awesome[^"]*">', "", html)
     for cls, glyph in _PLAYER_GLYPHS.items():

@@ -343,7 +343,8 @@ class Search:
 
         An interior one must be cheaper by more than the collocation's error (the margin the
         search observed, at least :data:`SKIP_MARGIN`); one on the chart's edge only cheaper,
-        since its cost is a limit the interior motions approach.
+        since its cost is a limit the interior motions approach, and only if its polynomial
+        stays on the chart's side of the edge between the collocation points (``Seed.crossed``).
         """
         flags, record = set(), []
         for a in self.attempts:
@@ -356,6 +357,8 @@ class Search:
             c = a.finest if a.finest is not None else s
             if a.ok and a.cost <= c.cost * (1 + self._margin):
                 continue  # it led to an extremal as cheap as itself
+            if (s.boundary or a.edge) and c.crossed:
+                continue  # it passes through the edge between its points: no motion of the chart
             if (s.boundary or a.edge) and c.cost < best.cost * (1 - 1e-6):
                 flags.add("cheaper-at-singularity")
                 record.append({"seed": c.label, "cost": c.cost, "where": "chart's edge"})
@@ -379,7 +382,7 @@ class Search:
             if getattr(s, "kind", None) != "collocation" or s.cost is None or _is_twin(a):
                 continue
             c = a.finest if a.finest is not None else s
-            if (s.boundary or a.edge) and not (a.ok and a.cost <= c.cost * (1 + self._margin)):
+            if (s.boundary or a.edge) and not c.crossed and not (a.ok and a.cost <= c.cost * (1 + self._margin)):
                 out.append({"seed": c.label, "cost": float(c.cost)})
         return out
 

@@ -55,7 +55,8 @@ class Seed:
     ``refine`` a callable giving a better seed of the same origin (or None): ``refine()`` the
     collocation on a 4× finer grid, ``refine(N)`` on N intervals (:data:`FINE_INTERVALS`).
     ``boundary`` is True for a collocation minimum pressed against the chart's edge (det Ψ = 0 or a pole, the
-    chart's edge, see :func:`collocation_seeds`).
+    chart's edge, see :func:`collocation_seeds`), ``crossed`` for one whose polynomial crosses that edge
+    between the collocation points (no motion of the chart: its cost is no evidence of a cheaper one).
     """
 
     label: str
@@ -66,6 +67,7 @@ class Seed:
     index: int = 0
     refine: Callable | None = None
     boundary: bool = False
+    crossed: bool = False
 
     def nodes(self, tp, M: int) -> np.ndarray:
         """The guess at the M shooting nodes jT/M (j < M)."""
@@ -328,10 +330,11 @@ def _collocation_seed(tp, prob, dsol, i: int, label: str, *, intervals: int, tol
         X2 = _seed_states(tp, fine, g2)
         how = "4× finer" if n_intervals is None else f"{N} intervals"
         return None if X2 is None else Seed(label=f"{label} ({how})", kind="collocation", t=g2,
-                                            X=X2, cost=fine.attempt_cost, index=i, boundary=on_boundary(fine))
+                                            X=X2, cost=fine.attempt_cost, index=i, boundary=on_boundary(fine),
+                                            crossed=bool(fine.info.get("chart_crossed")))
 
     return Seed(label=label, kind="collocation", t=grid, X=X, cost=dsol.attempt_cost, index=i, refine=refine,
-                boundary=on_boundary(dsol))
+                boundary=on_boundary(dsol), crossed=bool(dsol.info.get("chart_crossed")))
 
 
 # --------------------------------------------------------------------------- edge probes
