@@ -3,9 +3,13 @@
 For each system, ``--draws`` end points are drawn at random (seeded, from the
 ranges in :data:`SYSTEMS`).  For each, the default ``bhutils.solve(S, T,
 start, end)`` is compared with the best of a 12-start direct multistart
-(LG3 collocation, ``bhutils.direct.solve_direct`` with ``starts=12``), whose
-best start is then refined by doubling the grid until its cost settles to
-1e-10 (``direct_converged_cost``).  Every direct solve keeps the motion
+(LG3 collocation, ``bhutils.direct.solve_direct`` with ``starts=12``) and of
+the collocations started from the paths of the edge probes
+(``bhutils.direct.collocation_edge_probes``: through points on the chart's
+margin, which random starts do not reach), each refined by doubling the grid
+until its cost settles to 1e-10 (``direct_converged_cost``, at most 256
+intervals).  A refined solution whose polynomial still crosses the chart's edge
+between its collocation points is discarded.  Every direct solve keeps the motion
 inside the chart (``chart=True``: det Ψ and the denominators of Ψ and Φ keep their
 start's signs, with a margin of 1 % of their end values): a collocation may otherwise cross det Ψ = 0 between
 its points (the falling disc "through flat"), which the dynamics q̇ = Φ u do
@@ -78,19 +82,31 @@ def system_of(E):
 
 def reference(S, E, end):
     """(cost, at the chart's edge): the best of a 12-start LG3 multistart on 16 intervals kept inside
-    the chart, refined until the cost settles to 1e-10; None if no start converged."""
+    the chart, and of the collocations started from the edge probes' paths, each refined until the
+    cost settles to 1e-10 (at most 256 intervals); None if nothing converged.  A refined solution
+    whose polynomial crosses the chart's edge between its points (``info["chart_crossed"]``) is no
+    motion of the chart and is not used."""
     from bhutils.bvp.seeding import on_boundary
-    from bhutils.direct import direct_converged_cost, solve_direct
+    from bhutils.direct import collocation_edge_probes, direct_converged_cost, solve_direct
 
-    best = solve_direct(S, E.T, E.start, end, parameters=E.values or None, intervals=16, starts=12, seed=1,
+    values = E.values or None
+    best = solve_direct(S, E.T, E.start, end, parameters=values, intervals=16, starts=12, seed=1,
                         raise_on_failure=False, chart=True)
-    if not best.solver_success:
+    starts = [best] if best.solver_success else []
+    # The random starts stay near the straight path; the probes' paths visit the chart's edge.
+    starts += [p for _, p in collocation_edge_probes(S, E.T, E.start, end, parameters=values, intervals=16,
+                                                      tol=1e-10) if p is not None]
+    refined = []
+    for g in starts:
+        # A motion pressed against the chart's margin converges slowly in N (an active path constraint):
+        # 256 intervals bound the reference's cost there.
+        fine = direct_converged_cost(S, E.T, E.start, end, parameters=values, rel_tol=1e-10, intervals=32,
+                                     max_intervals=256, guess=g, raise_on_failure=False, chart=True)
+        if fine.solver_success and not fine.info.get("chart_crossed"):
+            refined.append(fine)
+    if not refined:
         return None
-    # A motion pressed against the chart's margin converges slowly in N (an active path constraint):
-    # 256 intervals bound the reference's cost there.
-    fine = direct_converged_cost(S, E.T, E.start, end, parameters=E.values or None, rel_tol=1e-10, intervals=32,
-                                 max_intervals=256, guess=best, raise_on_failure=False, chart=True)
-    sol = fine if fine.solver_success else best
+    sol = min(refined, key=lambda f: f.attempt_cost)
     return sol.attempt_cost, on_boundary(sol)
 
 
@@ -153,7 +169,7 @@ def run(names, draws: int, seed: int = 2026):
 
 
 def markdown(rows) -> str:
-    lines = ["### Robustness: the default `solve` against a 12-start fine direct multistart, random end points", "",
+    lines = ["### Robustness: the default `solve` against a 12-start fine direct multistart (and the edge-probe starts), random end points", "",
              "| system | draws | hits | better than direct | misses (flagged) | failures | no reference | "
              "reference at the chart's edge | success rate | median time (s) |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]

@@ -202,3 +202,19 @@ def test_a_collocation_that_passes_through_the_edge_between_its_points_is_no_evi
         sol = solve(S, ball.T, start, end)
     assert sol.converged and "cheaper-at-singularity" not in sol.flags
     assert abs(sol.cost - 13.688358561016699) < 1e-8 * sol.cost
+
+
+def test_an_edge_seed_that_crosses_between_its_points_is_judged_on_the_fine_grid(disc):
+    """A draw of benchmarks/robustness.py (falling disc, seed 2026, draw 19): the seed that presses
+    against θ = π has a 4× finer collocation that slips through the edge between its points; on 32
+    intervals it stays on the chart's side and is still cheaper than the extremal, so the flag stands."""
+    ex, S, _ = disc
+    end = {**ex.end, **{c: v for c, v in zip(ex.basis.q, (1.070114622433279, 1.8578064278091801,
+                                                           -0.5016309069483391, 1.286186096669376,
+                                                           -0.18744367336758705))}}
+    with pytest.warns(UserWarning, match="cheaper-at-singularity"):
+        sol = solve(S, ex.T, ex.start, end, parameters=ex.values)
+    assert sol.converged and "cheaper-at-singularity" in sol.flags
+    edge = [c for c in sol.info["cheaper_seeds"] if c["where"] == "chart's edge"]
+    assert edge and all(c["seed"].endswith("(32 intervals)") and c["cost"] < sol.cost for c in edge)
+    assert sol.info["edge_minima"] == [{"seed": c["seed"], "cost": c["cost"]} for c in edge]

@@ -343,48 +343,74 @@ class Search:
 
         An interior one must be cheaper by more than the collocation's error (the margin the
         search observed, at least :data:`SKIP_MARGIN`); one on the chart's edge only cheaper,
-        since its cost is a limit the interior motions approach, and only if its polynomial
-        stays on the chart's side of the edge between the collocation points (``Seed.crossed``).
+        since its cost is a limit the interior motions approach (:meth:`edge_minima`).
         """
         flags, record = set(), []
         for a in self.attempts:
             s = a.source
             if getattr(s, "kind", None) != "collocation" or s.cost is None or \
-                    _is_twin(a):
+                    _is_twin(a) or s.boundary or a.edge:
                 continue
             # The finest collocation of that origin that was refined estimates its cost best: a coarse
             # 3-interval cost can be far off where the motion is rich (a long arm's: 168 for 959).
             c = a.finest if a.finest is not None else s
             if a.ok and a.cost <= c.cost * (1 + self._margin):
                 continue  # it led to an extremal as cheap as itself
-            if (s.boundary or a.edge) and c.crossed:
-                continue  # it passes through the edge between its points: no motion of the chart
-            if (s.boundary or a.edge) and c.cost < best.cost * (1 - 1e-6):
-                flags.add("cheaper-at-singularity")
-                record.append({"seed": c.label, "cost": c.cost, "where": "chart's edge"})
-            elif c.cost < best.cost / (1 + self._margin):
+            if c.cost < best.cost / (1 + self._margin):
                 flags.add("cheaper-seed-unresolved")
                 record.append({"seed": c.label, "cost": c.cost, "where": "interior"})
+        edge = self.edge_minima(below=best.cost * (1 - 1e-6))
+        if edge:
+            flags.add("cheaper-at-singularity")
+            record = [{**m, "where": "chart's edge"} for m in edge] + record
         if record:
             best.info["cheaper_seeds"] = record
         return flags
 
-    def edge_minima(self) -> list:
-        """The collocation minima that press against the chart's edge, as [{"seed", "cost"}] (finest cost).
+    def edge_minima(self, below: float = np.inf) -> list:
+        """The collocation minima on the chart's edge cheaper than ``below``: [{"seed", "cost"}].
+
+        Each is judged by the finest collocation of its origin, and only if it is a motion of
+        the chart: a collocation whose polynomial crosses the edge between its points
+        (``Seed.crossed``) is refined once more, on :data:`~.seeding.FINE_INTERVALS` intervals,
+        and counts only if that one still presses against the edge without crossing it.  The
+        seeds are taken cheapest first, and once one counts, ``below`` drops to its cost: the
+        list ends with the cheapest motion on the edge that is known to be one (for a failed
+        search, whose ``below`` is infinite, at most the crossing seeds cheaper than it are refined).
 
         Kept on the Solution (``info["edge_minima"]``) whether or not an extremal was verified, so
         that a later stage which replaces the Solution (the driver's rescue, the cross-check, the
         representatives) still knows what the edge costs (:func:`flag_cheaper_edge`).
         """
-        out = []
+        edge = []
         for a in self.attempts:
             s = a.source
             if getattr(s, "kind", None) != "collocation" or s.cost is None or _is_twin(a):
                 continue
             c = a.finest if a.finest is not None else s
-            if (s.boundary or a.edge) and not c.crossed and not (a.ok and a.cost <= c.cost * (1 + self._margin)):
-                out.append({"seed": c.label, "cost": float(c.cost)})
+            if (s.boundary or a.edge) and not (a.ok and a.cost <= c.cost * (1 + self._margin)):
+                edge.append((c.cost, a))
+        out = []
+        for cost, a in sorted(edge, key=lambda e: e[0]):
+            if cost >= below:
+                break
+            ev = self._motion_on_edge(a)
+            if ev is not None and ev.cost < below:
+                out.append({"seed": ev.label, "cost": float(ev.cost)})
+                below = ev.cost
         return out
+
+    def _motion_on_edge(self, a):
+        """The finest collocation of an edge attempt's origin if it is a motion of the chart, else None."""
+        s = a.source
+        c = a.finest if a.finest is not None else s
+        if not c.crossed:
+            return c
+        key = ("edge-fine",) + self._key(s, False)
+        if key not in self._memo:
+            self._memo[key] = s.refine(seeding.FINE_INTERVALS) if s.refine is not None else None
+        f = self._memo[key]
+        return f if f is not None and f.boundary and not f.crossed else None
 
     # ------------------------------------------------------------------ stage 2: extremals → one verified
     def _verified(self, att: Attempt):
@@ -454,7 +480,8 @@ class Search:
         chosen = self.attempts[best_i] if best_i is not None else None
         best.extremals = [{"cost": a.cost, "seed": a.seed.label, "verified": a is chosen,
                            "solution": best if a is chosen else self._solution(a, verify=False)} for a in distinct]
-        best.info["edge_minima"] = self.edge_minima()
+        # A verified extremal needs only the edge motions cheaper than itself (the same list as its flag's).
+        best.info["edge_minima"] = self.edge_minima(below=best.cost * (1 - 1e-6) if best.converged else np.inf)
         best.info.update(seeds=len(self.attempts), converged_seeds=len(good), singular_starts=self.singular,
                          attempts=[a.log() for a in self.attempts],
                          iterations=sum(a.iterations for a in self.attempts), distinct_extremals=len(distinct))
