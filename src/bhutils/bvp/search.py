@@ -406,9 +406,10 @@ class Search:
         c = a.finest if a.finest is not None else s
         if not c.crossed:
             return c
-        key = ("edge-fine",) + self._key(s, False)
+        base = c if c.refine is not None else s  # from the finest collocation: closer, fewer iterations
+        key = ("edge-fine",) + self._key(base, False)
         if key not in self._memo:
-            self._memo[key] = s.refine(seeding.FINE_INTERVALS) if s.refine is not None else None
+            self._memo[key] = base.refine(seeding.FINE_INTERVALS) if base.refine is not None else None
         f = self._memo[key]
         return f if f is not None and f.boundary and not f.crossed else None
 
