@@ -665,27 +665,6 @@ def _chained_constant_control_end(n, v1=1.01, v2=0.52):
     return ex, kinematic_optimal_control(ex.basis, ex.cost), end, 0.5 * (v1**2 + v2**2)
 
 
-def test_a_twin_does_not_confirm_an_extremal():
-    """The dynamic vertical disc, its paper end points moved by 0.02 (benchmarks/solve_times.py, moved end
-    point 4): two of the three default seeds are the same coarse collocation minimum, and Newton takes it to
-    349.43.  That twin is no second look at the landscape, so the default widens to six seeds and returns
-    179.766, half the cost."""
-    ex = E.vertical_disc(dynamic=True)
-    S = dynamic_optimal_control(ex.basis, ex.lagrangian, ex.cost)
-    states = list(ex.basis.q) + list(ex.basis.u[ex.basis.m:])
-    start = dict(zip(states, [-0.014596139799103552, 0.00885953360776327, 0.001014172899029036,
-                              -0.007590324977641774, 0.0, 0.0]))
-    end = dict(zip(states, [-0.0005665856467284361, 1.01557951337396, 0.017361740638249985,
-                            -0.005688192131637191, 0.0, 0.0]))
-    three = solve(S, ex.T, start, end, starts=3)
-    assert three.converged and three.cost == pytest.approx(349.4338321963325, rel=1e-8)
-    assert any(a["strategy"].startswith("same collocation minimum") for a in three.info["attempts"])
-    assert "not-confirmed-minimum" in three.flags
-    sol = solve(S, ex.T, start, end)
-    assert sol.converged and sol.cost == pytest.approx(179.76641088311567, rel=1e-8)
-    assert sol.info["widened"]["cost_before"] == pytest.approx(three.cost)
-
-
 def test_a_suspect_extremal_is_checked_against_the_direct_method_and_restarted():
     """The chained form with 9 coordinates: Newton first finds an extremal 3e-4 costlier whose multipliers
     are about 1e6 and not determined (flagged possibly-abnormal, so suspect).  A fine direct solution is

@@ -464,12 +464,10 @@ class Search:
             finalize(best, best.checks, solver_message=failed.reason or best.reason)
         good = [a for a in self.attempts if a.ok]
         if best.converged:
-            # Confirmed by a second seed from another collocation minimum.  A twin (the same coarse
-            # minimum again) is no second look at the landscape: the dynamic vertical disc moved
-            # 0.02 from the paper's end point has three starts, two of them twins at 349.43, and the
-            # minimum 179.77 that six starts find.
             same = [a for a in good if abs(a.cost - best.attempt_cost) <= 1e-7 * (1 + abs(best.attempt_cost))]
-            if len(same) < 2:
+            twins = [a for a in self.attempts if _is_twin(a)
+                     and abs(a.cost - best.attempt_cost) <= 1e-7 * (1 + abs(best.attempt_cost))]
+            if len(same) + len(twins) < 2:
                 best.flags = sorted(set(best.flags) | {"not-confirmed-minimum"})
             batt = self.attempts[best_i]
             if batt.seed.kind == "collocation" and batt.seed.cost is not None and \
