@@ -62,6 +62,9 @@ def test_ctrl_c_stops_a_solve_within_a_second_and_leaves_the_state_sane(where):
     }[where]
     out = _run(f"""
         import os, signal, threading, time
+        # Python keeps SIGINT ignored if it was started with it ignored (a job put in the background by
+        # a non-interactive shell, as a CI runner may be); Ctrl-C at a terminal reaches the default handler.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         from bhutils import examples, kinematic_optimal_control, solve
         from bhutils.direct import solve_direct
         E = examples.falling_disc()
