@@ -613,20 +613,24 @@ class _Transcription:
             self.lbg[self.ng_eq:], self.ubg[self.ng_eq:] = np.tile(lo, K), np.tile(hi, K)
             self.chart_bounds = (sign, margin)
 
-    def chart_slack(self, V) -> float | None:
-        """min over the LG points and the edge functions of abs(f) / margin on the start's side
-        (1 = on the bound), or None without a chart constraint."""
+    def _chart_side(self, X):
+        """(sign·f, margin) at the states X (columns) for the active edge functions, or None without
+        a chart constraint (no edge, or none active at these end points)."""
         if self.chart is None:
             return None
         sign, margin = self.chart_bounds
         active = (sign != 0) & (margin > 0)
         if not np.any(active):
             return None
+        d = np.array(self.chart.map(X.shape[1])(X))  # (edges, points)
+        return (sign[:, None] * d)[active], margin[active]
+
+    def chart_slack(self, V) -> float | None:
+        """min over the LG points and the edge functions of abs(f) / margin on the start's side
+        (1 = on the bound), or None without a chart constraint."""
         nXb, nXc, _ = self.sizes
-        Xc = np.asarray(V)[nXb : nXb + nXc].reshape(-1, self.nx).T
-        d = np.array(self.chart.map(Xc.shape[1])(Xc))  # (edges, K)
-        side = (sign[:, None] * d)[active] / margin[active][:, None]
-        return float(np.min(side))
+        side = self._chart_side(np.asarray(V)[nXb : nXb + nXc].reshape(-1, self.nx).T)
+        return None if side is None else float(np.min(side[0] / side[1][:, None]))
 
     def chart_crossed(self, sol) -> bool | None:
         """Whether the collocation polynomial of ``sol`` crosses an edge of the chart *between* its points.
@@ -637,16 +641,9 @@ class _Transcription:
         12 intervals, 7.9 for a motion whose cost rises to 22.6 as N doubles to 256.  The
         interpolant is sampled on 16 points per interval; None without a chart constraint.
         """
-        if self.chart is None:
-            return None
-        sign, margin = self.chart_bounds
-        active = (sign != 0) & (margin > 0)
-        if not np.any(active):
-            return None
         t = np.linspace(0.0, self.T, 16 * self.N + 1)
-        X = np.asarray(sol.sol(t), dtype=float)[: self.nx]
-        d = np.array(self.chart.map(len(t))(X))
-        return bool(np.any((sign[:, None] * d)[active] <= 0))
+        side = self._chart_side(np.asarray(sol.sol(t), dtype=float)[: self.nx])
+        return None if side is None else bool(np.any(side[0] <= 0))
 
     # guesses --------------------------------------------------------------
     def guess_from(self, guess):
