@@ -1066,11 +1066,13 @@ def _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, b
     return tr
 
 
-def _run_starts(tr, starts: int, guess, seed: int, perturbation: float, progress=None) -> list:
+def _run_starts(tr, starts: int, guess, seed: int, perturbation: float, progress=None, mirror: bool = False) -> list:
     """IPOPT from ``starts`` guesses: (result, stats, seconds) per start.
 
     Start i's guess depends only on ``seed`` and i (never on ``starts``), so
-    the starts of k are the first k of those of k + 1.
+    the starts of k are the first k of those of k + 1.  With ``mirror`` (and no
+    user guess) one more start follows: start 0's mirror image, the same small
+    bump with its sign reversed.
     """
     attempts = []
     guesses = list(guess) if isinstance(guess, list) else ([] if guess is None else [guess])
@@ -1084,12 +1086,16 @@ def _run_starts(tr, starts: int, guess, seed: int, perturbation: float, progress
         if progress is not None:
             res, st, _ = attempts[-1]
             progress(i, starts, float(res["f"]) if st.get("success", False) else None, st.get("return_status", ""))
+    if mirror and not guesses and starts >= 1:
+        # Start 0 is the straight path nudged one way; where the ends are nearly symmetric, the
+        # nudge picks one of two mirror-image branches, and the other may be the cheaper one.
+        attempts.append(tr.solve(tr.default_guess(np.random.default_rng([seed, 0]), -perturbation, 1)))
     return attempts
 
 
 def collocation_starts(problem, T, start, end, *, parameters=None, intervals: int = 3, tol: float = 1e-2,
                        starts: int = 1, seed: int = 0, guess=None, degree: int = 3, max_iter: int = 3000,
-                       chart: bool = False) -> list:
+                       chart: bool = False, mirror: bool = False) -> list:
     """One lightweight Solution per start of a collocation multistart (None where IPOPT failed).
 
     The seeding stage of the indirect solver uses this: it wants every start's
@@ -1098,14 +1104,16 @@ def collocation_starts(problem, T, start, end, *, parameters=None, intervals: in
     With ``chart=True`` (see :func:`solve_direct`) ``info["chart_slack"]`` is the
     smallest abs(det Ψ) along the motion in units of the margin (≈ 1: pressed against it),
     and ``info["chart_crossed"]`` says whether the polynomial crosses an edge between the
-    collocation points (:meth:`_Transcription.chart_crossed`).
+    collocation points (:meth:`_Transcription.chart_crossed`).  With ``mirror`` (and no
+    ``guess``) the list has one more entry, last: the start from start 0's mirror image
+    (its small bump reversed, see :func:`_run_starts`).
     """
     prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, None, None, None)
     tr = _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, None, None, chart)
     out = []
     with tr.lock:
         tr.set_endpoints(x0, xT)
-        for res, st, el in _run_starts(tr, starts, guess, seed, 0.1):
+        for res, st, el in _run_starts(tr, starts, guess, seed, 0.1, mirror=mirror):
             if not st.get("success", False):
                 out.append(None)
                 continue

@@ -162,8 +162,7 @@ def _rescue_with_direct(tp, sol, opts, memo) -> Solution:
     if ref is None:
         sol.info["rescue"] = {"verdict": "the fine direct collocation failed too"}
         return sol
-    # Close in the coordinates, the seed needs no more than 4× the default segments.
-    second = _solve_point(tp, ref, replace(opts, max_segments=min(opts.max_segments, 4 * opts.segments)), memo)
+    second = _solve_point(tp, ref, replace(opts, max_segments=_near_segments(opts)), memo)
     record = {"direct_cost": ref.attempt_cost, "converged": second.converged,
               "time": time.perf_counter() - t0}
     if not second.converged:
@@ -175,6 +174,12 @@ def _rescue_with_direct(tp, sol, opts, memo) -> Solution:
     second.info["rescue"] = {**record, "verdict": "seeded from a fine direct collocation after every seed failed",
                              "failed_seeds": sol.info.get("attempts")}
     return second
+
+
+def _near_segments(opts) -> int:
+    """The mesh cap for Newton from a fine direct solution: close in the coordinates, such a seed needs
+    no more than 4× the default segments."""
+    return min(opts.max_segments, 4 * opts.segments)
 
 
 def _cross_check_with_direct(tp, sol, opts) -> Solution:
@@ -194,6 +199,14 @@ def _cross_check_with_direct(tp, sol, opts) -> Solution:
         sol.info["direct_check"] = {**record, "verdict": "agrees" if ref is not None else "direct failed"}
         return sol
     second = _solve_point(tp_end, ref, opts)
+    if _near_segments(opts) < opts.max_segments:
+        # The mesh doubling can carry Newton from the direct solution to another extremal, or leave it
+        # 1e-10 above the minimum (the chained form with 10 coordinates: 0.6452612 or 0.64525000006
+        # for 0.64525, depending on round-off); with the rescue's mesh cap it stays near.  The cheaper
+        # verified extremal of the two is kept.
+        capped = _solve_point(tp_end, ref, replace(opts, max_segments=_near_segments(opts)))
+        if capped.converged and (not second.converged or capped.cost < second.cost):
+            second = capped
     if second.converged and second.cost <= ref.attempt_cost * (1 + 1e-8) + 1e-12:
         second.representative = sol.representative
         second.info["direct_check"] = {**record, "verdict": "restarted from the direct solution",

@@ -62,7 +62,9 @@ class SolveOptions:
         Raise :class:`~bhutils.errors.ConvergenceError` (carrying the best attempt) when
         no extremal is verified; otherwise return it with ``converged=False``.
     progress : bool or callable
-        True prints one line per seed; a callable gets ``(i, k, cost or None, message)``.
+        True prints one line per seed; a callable gets ``(i, k, cost or None, message)``:
+        seed i of the k seeds of the search (the ``starts``, start 0's mirror image and
+        any edge probes).
     verbose : bool
         Same as ``progress=True``.
     nodes : int

@@ -85,6 +85,7 @@ def plan(tp, guess, opts) -> tuple[list, str]:
         s = seeds[i] if i < len(seeds) else None
         out.append((s, False) if s is not None else
                    (seeding.random_seed(tp, i, seed=opts.seed, amplitude=opts.amplitude), True))
+    out += [(s, False) for s in seeds[k:] if s is not None]  # start 0's mirror image
     if opts.seeding == "collocation" and seeds:
         probes = seeding.edge_probe_seeds(tp, intervals=opts.collocation_intervals, tol=opts.collocation_tol,
                                           seed=opts.seed)
@@ -143,6 +144,7 @@ class Search:
         self.singular = 0
         self._margin = SKIP_MARGIN
         self._rngs: dict = {}
+        self._planned = 0
 
     # ------------------------------------------------------------------ stage 1: seeds → extremals
     def refine_all(self, seeds) -> None:
@@ -153,6 +155,8 @@ class Search:
         cheaper than the best extremal whose finer collocation did not press against the
         chart's edge.
         """
+        seeds = list(seeds)
+        self._planned = len(seeds)
         pending = [i for i in (self.run(seed, c) for seed, c in seeds) if i is not None]
         for i in pending:
             self._escalate(i)
@@ -279,7 +283,7 @@ class Search:
                 nxt.origin, nxt.edge = seed, att.edge
             self._memo[key] = replace(nxt, escalations=list(nxt.escalations))
         self.attempts[i] = nxt
-        self._report(nxt.cost if nxt.ok else None, nxt.reason)
+        self._report(nxt.cost if nxt.ok else None, nxt.reason, i)
 
     def _escalate_fine(self, seed, att: Attempt, i: int) -> Attempt:
         """The failed seed's collocation on the fine grid (:data:`~.seeding.FINE_INTERVALS`), then Newton.
@@ -310,9 +314,11 @@ class Search:
             att.escalations = previous.escalations + [f"{previous.seed.label}: {previous.reason}"] + att.escalations
         return att
 
-    def _report(self, cost, message):
+    def _report(self, cost, message, i: int | None = None):
+        """Progress: seed i (by default the last attempt) of the seeds of this search."""
         if self.opts.report:
-            self.opts.report(len(self.attempts) - 1, self.opts.starts or DEFAULT_STARTS, cost, message)
+            i = len(self.attempts) - 1 if i is None else i
+            self.opts.report(i, max(self._planned, i + 1), cost, message)
 
     def _best_cost(self):
         costs = [a.cost for a in self.attempts if a.ok]

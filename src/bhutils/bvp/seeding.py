@@ -44,7 +44,7 @@ from ..solution import Solution
 from ..validation import guess_array, symbol_name
 
 __all__ = ["Seed", "recover", "from_guess", "random_seed", "collocation_seeds", "edge_probe_seeds",
-           "derivative"]
+           "derivative", "MIRROR_INDEX"]
 
 
 @dataclass
@@ -285,8 +285,19 @@ def _seed_from_rows(tp, t, Xg, gnames, what) -> Seed:
 
 
 # --------------------------------------------------------------------------- collocation seeds
+#: Index of the seed from start 0's mirror image: apart from the multistart's, so that no ``starts`` shares it.
+MIRROR_INDEX = 900
+
+
 def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) -> tuple[list, str]:
     """One seed per start of a coarse collocation multistart (None where IPOPT failed), and a note.
+
+    The list has ``count`` + 1 entries: the last is the collocation from start 0's mirror
+    image (index :data:`MIRROR_INDEX`).  Start 0 is the straight path between the ends with a
+    small bump; where the problem is nearly symmetric (the paper's sideways shift of the disc,
+    moved a little) the bump chooses one of two mirror-image branches, and the larger random
+    starts need not find the other, which may be the cheaper one.  It is part of every
+    ``starts``, so the seeds of ``starts=k`` stay a subset of those of ``starts=k+1``.
 
     Returns ([], reason) if the problem cannot be transcribed (no ControlProblem and no
     reading of the equations as a control system).
@@ -298,15 +309,17 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
     except (BHError, TypeError, ValueError) as exc:
         return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
     try:
-        starts = collocate(tp, prob=prob, intervals=intervals, tol=tol, starts=count, seed=seed)
+        starts = collocate(tp, prob=prob, intervals=intervals, tol=tol, starts=count, seed=seed, mirror=True)
     except (BHError, TypeError, ValueError) as exc:
         return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
-    seeds = [None if dsol is None else _collocation_seed(tp, prob, dsol, i, f"collocation {i}", intervals=intervals,
+    labels = [(i, f"collocation {i}") for i in range(count)] + [(MIRROR_INDEX, "collocation 0, mirrored")]
+    seeds = [None if dsol is None else _collocation_seed(tp, prob, dsol, i, label, intervals=intervals,
                                                          tol=tol, seed=seed)
-             for i, dsol in enumerate(starts)]
+             for (i, label), dsol in zip(labels, starts)]
     edge = sum(s is not None and s.boundary for s in seeds)
-    note = (f"collocation seeds (LG3, {intervals} intervals, IPOPT tol {tol:g}, {count} start(s), "
-            f"{sum(s is not None for s in seeds)} converged" + (f", {edge} at the chart's edge" if edge else "") + ")")
+    note = (f"collocation seeds (LG3, {intervals} intervals, IPOPT tol {tol:g}, {count} start(s) and start 0's "
+            f"mirror image, {sum(s is not None for s in seeds)} converged"
+            + (f", {edge} at the chart's edge" if edge else "") + ")")
     return seeds, note
 
 
@@ -388,10 +401,12 @@ def on_boundary(dsol) -> bool:
     return slack is not None and slack < BOUNDARY_SLACK
 
 
-def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0, guess=None, prob=None) -> list:
+def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0, guess=None, prob=None,
+              mirror: bool = False) -> list:
     """LG3 collocations of the original problem behind ``tp`` (``bhutils.direct.collocation_starts``).
 
-    One lightweight Solution per start, None where IPOPT failed.  The one way the indirect
+    One lightweight Solution per start (and, with ``mirror``, one more from start 0's mirror
+    image), None where IPOPT failed.  The one way the indirect
     solver calls the direct method: seeds, the representatives' coarse costs and the
     cross-check of suspect extremals.  The motion is kept where det Ψ has the start's sign
     (``chart=True`` of :func:`bhutils.direct.solve_direct`): the necessary conditions hold
@@ -402,7 +417,7 @@ def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0,
     prob = prob if prob is not None else direct.direct_problem(tp.system)
     start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
     return direct.collocation_starts(prob, tp.T, start, end, parameters=tp.cp.parameters, intervals=intervals,
-                                     tol=tol, starts=starts, seed=seed, guess=guess, chart=True)
+                                     tol=tol, starts=starts, seed=seed, guess=guess, chart=True, mirror=mirror)
 
 
 def _direct_endpoints(tp, prob, values: dict) -> dict:
