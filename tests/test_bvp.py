@@ -684,6 +684,28 @@ def test_start_0s_mirror_image_finds_the_other_branch_of_a_nearly_symmetric_prob
     assert seeded.converged and seeded.cost == pytest.approx(sol.cost, rel=1e-9)
 
 
+def test_a_seed_whose_newton_run_leaves_its_basin_is_refined_from_its_finer_collocation():
+    """The kinematic car to draw 17 of benchmarks/robustness.py: the cheapest 3-interval collocation minimum
+    (5.513, reached by three of the four starts) led Newton to an extremal of 6.060, and the default returned
+    another of 5.5377 unflagged.  An extremal more than 5 % costlier than its own seed means that Newton left
+    the seed's basin; the seed's 4× finer collocation then reaches the minimum 5.48222, which a 12-start
+    direct multistart on 16 intervals does not beat and a 64-interval collocation seeded with it confirms."""
+    from bhutils.direct import solve_direct
+
+    car = E.car()
+    S = kinematic_optimal_control(car.basis, car.cost)
+    end = {**car.end, **dict(zip(car.basis.q, (-0.446206491997557, -0.500667847143712, -1.018716735900277,
+                                              -0.03167399221543632)))}
+    sol = solve(S, car.T, car.start, end)
+    _assert_good(sol)
+    assert sol.info["attempts"][0]["seed"] == "collocation 0, mirrored (4× finer)" and sol.cost < 5.49
+    assert set(sol.flags) <= {"not-confirmed-minimum"}
+    multistart = solve_direct(S, car.T, car.start, end, intervals=16, starts=12, seed=1, chart=True)
+    assert multistart.converged and sol.cost <= multistart.cost * (1 + 1e-9)
+    seeded = solve_direct(S, car.T, car.start, end, intervals=64, guess=sol, chart=True)
+    assert seeded.converged and seeded.cost == pytest.approx(sol.cost, rel=1e-7)
+
+
 def _chained_constant_control_end(n, v1=1.01, v2=0.52):
     """The chained form's end point that the constant controls (v1, v2) reach at T = 1 (cost ½(v1² + v2²), μ = 0)."""
     ex = E.chained_form(n)

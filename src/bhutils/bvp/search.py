@@ -12,7 +12,10 @@
    with endpoint continuation (the slow steps, spent only when no extremal is
    known or the failed seed was cheaper than the best one).  A
    seed that reproduces an earlier collocation minimum is not refined again,
-   and a collocation seed whose cost exceeds the best extremal found so far by
+   and a collocation seed whose Newton run converges to an extremal more than
+   5 % costlier than the seed itself (Newton left its basin) is refined once
+   more from its 4× finer collocation, the cheaper extremal kept;
+   a collocation seed whose cost exceeds the best extremal found so far by
    more than the collocation's observed error (at least 10 %) is recorded but
    not refined: a local minimum of the coarse NLP that much costlier cannot
    hold the cheapest extremal.  A collocation minimum pressed against the
@@ -57,6 +60,12 @@ __all__ = ["Search", "plan", "flag_cheaper_edge"]
 
 #: A collocation seed costlier than the best extremal by more than this (or the observed error) is not refined.
 SKIP_MARGIN = 0.10
+
+
+def _costlier_than_seed(cost: float, seed) -> bool:
+    """An extremal clearly costlier (by more than 5 %) than the collocation minimum it was refined from."""
+    return seed.kind == "collocation" and seed.cost is not None and \
+        cost > 1.05 * seed.cost + 1e-6 * (1 + abs(seed.cost))
 
 
 def plan(tp, guess, opts) -> tuple[list, str]:
@@ -224,6 +233,17 @@ class Search:
             if finer is not None:
                 edge = edge or finer.boundary
                 att = self._refine(finer, False, rng, att)
+        elif att.ok and seed.refine is not None and _costlier_than_seed(att.cost, seed):
+            # Newton left the seed's basin: the coarse minimum (the car's 5.513, whose motion costs 5.482)
+            # led to a costlier extremal (6.060).  Its 4× finer collocation is closer to its own extremal.
+            finer = seed.refine()
+            if finer is not None and not finer.boundary:
+                again = self._refine(finer, False, rng, att)
+                if again.ok and again.cost < att.cost * (1 - 1e-9):
+                    att = again
+                else:
+                    att.escalations.append(f"{finer.label}: " + (f"reached {again.cost:.10g}, no cheaper"
+                                                                  if again.ok else again.reason))
         att.origin, att.edge = seed, edge
         self._memo[key] = (replace(att, escalations=list(att.escalations)), rng)  # before verification acts on it
         return self._record(att, seed, rng)
@@ -476,8 +496,7 @@ class Search:
             if len(same) + len(twins) < 2:
                 best.flags = sorted(set(best.flags) | {"not-confirmed-minimum"})
             batt = self.attempts[best_i]
-            if batt.seed.kind == "collocation" and batt.seed.cost is not None and \
-                    best.cost > 1.05 * batt.seed.cost + 1e-6 * (1 + abs(batt.seed.cost)):
+            if _costlier_than_seed(best.cost, batt.seed):
                 best.flags = sorted(set(best.flags) | {"costlier-than-seed"})
             best.flags = sorted(set(best.flags) | self._cheaper_seeds(best))
         distinct = []

@@ -9,7 +9,9 @@ Seeds come, in a fixed order, from
   diverse guesses.  A direct method descends the cost, so it lands near a
   minimum rather than near any extremal.  Each start that converges is one
   seed, and it carries its own escalation: a finer, tighter collocation
-  warm-started from it.
+  warm-started from it.  One more start is always made: start 0's mirror
+  image (its small bump reversed), for the other branch of a nearly
+  symmetric problem.
 * **edge probes** (with collocation seeding, where the chart has an edge): the
   same coarse collocation started from paths through points on the chart's
   margin (det Ψ = 0 or a pole of Ψ or Φ, :func:`edge_probe_seeds`), which the
