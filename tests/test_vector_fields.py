@@ -41,6 +41,27 @@ def test_front_drive_car_basis_is_fast_exact_and_simple():
     assert identically_zero(B.det_Psi**2 - sp.simplify(B.Psi.det()) ** 2)
 
 
+def test_the_completion_is_regular_at_the_origin_where_a_simpler_choice_is_not():
+    """The rows of 1 − G·B that complete the front-drive car's fields: the simplest choice, with the row of x
+    (1 − cos²φ cos²θ, …), vanishes at θ = φ = 0, so Ψ was singular at the origin (det Ψ = sin θ) and a solve
+    from rest at the origin was refused.  Rows independent at the origin are preferred: det Ψ = ±cos θ.
+    Solved from the origin, the default agrees with a seeded direct collocation."""
+    from bhutils import kinematic_optimal_control, solve
+    from bhutils.direct import solve_direct
+
+    B = _front_drive()
+    origin = {c: 0 for c in B.q}
+    assert B.Psi.subs(origin).det() != 0
+    assert identically_zero(sp.simplify(B.Psi.det()) ** 2 - cos(th) ** 2)
+    v, w = B.u_free
+    S = kinematic_optimal_control(B, (v**2 + w**2) / 2)
+    end = dict(zip(B.q, (0.8, 0.3, 0.4, 0.1)))
+    sol = solve(S, 1.0, origin, end)
+    assert sol.converged
+    check = solve_direct(S, 1.0, origin, end, intervals=48, guess=sol)
+    assert check.converged and abs(check.cost - sol.cost) <= 1e-6 * sol.cost
+
+
 def test_front_drive_field_is_cos_phi_times_the_cars():
     car = control_basis([x, y, th, ph], [[cos(th), 0], [sin(th), 0], [tan(ph), 0], [0, 1]], ["v", "w"])
     front = _front_drive()

@@ -174,19 +174,55 @@ def _annihilator(G: sp.Matrix, B: sp.Matrix, K: list, symbols, simplify) -> sp.M
     n, k = G.shape
     m = n - k
     P = (sp.eye(n) - G * B).applyfunc(lambda e: sp.cancel(sp.expand_trig(e)))
-    rows = [P.row(j) for j in range(n) if j not in K]
+    fixed = [P.row(j) for j in range(n) if j not in K]
     inside = sorted((_primitive(P.row(j)).applyfunc(simplify) for j in K), key=lambda r: sum(map(_ops, r)))
-    for r in inside:
+    # Rows of 1 − G·B can vanish where the fields do not degenerate: the front-wheel-drive car's row of x,
+    # 1 − cos²φ cos²θ, vanishes at θ = φ = 0 with its other entries, so a Ψ built from it is singular at the
+    # origin, a chart singularity of this construction only.  Rows that stay independent at the special
+    # points (the origin, and each coordinate at 0 alone) are preferred; the generic test is the fallback.
+    special = _special_points(G, symbols)
+    for pts in ([special] if special else []) + [None]:
+        rows = list(fixed)
+        for r in inside:
+            if len(rows) == m:
+                break
+            if all(e == 0 for e in r):
+                continue
+            trial = sp.Matrix.vstack(*(rows + [r]))
+            if _numeric_rank(trial, symbols) == len(rows) + 1 and \
+                    (pts is None or _rank_at(trial, pts) == len(rows) + 1):
+                rows.append(r)
         if len(rows) == m:
             break
-        if all(e == 0 for e in r):
-            continue
-        trial = sp.Matrix.vstack(*(rows + [r]))
-        if _numeric_rank(trial, symbols) == len(rows) + 1:
-            rows.append(r)
     if len(rows) < m:  # pragma: no cover - 1 − G·B has rank m wherever G has full rank
         raise SingularError("could not find independent constraint rows annihilating the vector fields")
     return sp.Matrix.vstack(*[r.applyfunc(simplify) for r in rows]) if m else sp.zeros(0, n)
+
+
+def _special_points(G: sp.Matrix, symbols) -> list:
+    """Points where a model's trigonometric structure is special: every coordinate 0, and each coordinate at 0
+    with the others random (parameters random); only those where the fields G have full rank."""
+    rng = random.Random(1)
+    syms = sorted(symbols, key=str)
+    coords = [s for s in syms if s in G.free_symbols]
+    candidates = [{s: (0.0 if s in coords else rng.uniform(0.2, 1.1)) for s in syms}]
+    for c in coords:
+        candidates.append({s: (0.0 if s == c else rng.uniform(0.2, 1.1)) for s in syms})
+    return [pt for pt in candidates if _rank_at(G, [pt]) == G.shape[1]]
+
+
+def _rank_at(M: sp.Matrix, points) -> int:
+    """The smallest rank of M at the given points (0 where it cannot be evaluated)."""
+    low = min(M.shape)
+    for pt in points:
+        try:
+            A = np.array(M.subs(pt).evalf(), dtype=float)
+        except (TypeError, ValueError):
+            return 0
+        if not np.all(np.isfinite(A)):
+            return 0
+        low = min(low, int(np.linalg.matrix_rank(A, tol=1e-9 * max(1.0, np.abs(A).max()))))
+    return low
 
 
 def control_basis(coordinates: Sequence[sp.Symbol], fields, controls: Sequence | None = None, *,

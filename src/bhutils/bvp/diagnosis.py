@@ -195,8 +195,9 @@ def precheck(tp) -> None:
             raise SingularError(
                 f"Ψ is singular at the {which} point ({point}): its smallest singular value is {c:.1e} of the "
                 "largest, so the quasi-velocities are not defined there (a chart singularity of the "
-                "coordinates). Move the end point off the singular set, or describe the system in coordinates "
-                "that are regular there."
+                f"coordinates or of the chosen Ψ). Move the {which} point off the singular set, or describe the "
+                "system by a Ψ that is regular there: other coordinates, or other constraint rows (with "
+                "control_basis, pass constraints= rows that annihilate the fields at that point too)."
             )
 
 
