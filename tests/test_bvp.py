@@ -706,6 +706,31 @@ def test_a_seed_whose_newton_run_leaves_its_basin_is_refined_from_its_finer_coll
     assert seeded.converged and seeded.cost == pytest.approx(sol.cost, rel=1e-7)
 
 
+def test_a_coarse_grid_that_misjudges_the_costs_is_replaced_by_a_finer_one():
+    """The planar 3-link arm (Theorem 2) to a random rest configuration: the 3-interval collocation seeds cost
+    214–370 for motions of 354–359 (a median gap of 34 %), and every seed led to the extremal 359.41, which
+    the default returned unflagged.  A coarse grid that misjudges the costs that much also misplaces the
+    basins, so the default search is repeated on 12 intervals, which finds the minimum 353.680.  A 12-start
+    direct multistart on 16 intervals finds the same motion, and a 48-interval collocation seeded with the
+    extremal agrees."""
+    from bhutils.direct import solve_direct
+
+    arm = E.planar_arm(3)
+    S = dynamic_optimal_control(arm.basis, arm.lagrangian, arm.cost)
+    end = {**arm.end, **dict(zip(arm.basis.q, (-0.5697149487420619, -0.3805048982444088, -0.1138535845738573)))}
+    sol = solve(S, arm.T, arm.start, end)
+    _assert_good(sol)
+    record = sol.info["reseeded"]
+    assert record["collocation_intervals"] == 12 and record["seed_error"] > 0.2 and record["cost_before"] > 359.4
+    assert sol.cost < 353.7
+    # The arm is stiff for a uniform grid: these collocations fail their re-integration check (deviation
+    # 0.02 at N = 16), so their NLP costs are compared, to the grid's accuracy.
+    multistart = solve_direct(arm, arm.T, arm.start, end, intervals=16, starts=12, seed=1, raise_on_failure=False)
+    assert multistart.solver_success and multistart.attempt_cost == pytest.approx(sol.cost, rel=1e-3)
+    seeded = solve_direct(arm, arm.T, arm.start, end, intervals=48, guess=sol, raise_on_failure=False)
+    assert seeded.solver_success and seeded.attempt_cost == pytest.approx(sol.cost, rel=1e-5)
+
+
 def _chained_constant_control_end(n, v1=1.01, v2=0.52):
     """The chained form's end point that the constant controls (v1, v2) reach at T = 1 (cost ½(v1² + v2²), μ = 0)."""
     ex = E.chained_form(n)
@@ -768,6 +793,25 @@ def test_the_chained_form_with_10_and_12_coordinates_is_solved_by_default(n):
     if check is not None:  # 32 LG3 intervals: within 1e-6 of the exact cost for these sizes
         assert check["verdict"] in ("agrees", "restarted from the direct solution")
         assert check["direct_cost"] == pytest.approx(exact, rel=1e-6)
+
+
+def test_when_newton_fails_even_from_the_fine_direct_collocation_the_error_says_use_the_direct_method():
+    """The chained form with 7 coordinates to a random end point (not the constant-control one): every seed
+    fails, and so does the rescue's Newton from the fine direct collocation.  The error's next step is then
+    the direct method on a fine grid (on the default 20 intervals it fails its re-integration check), not
+    the direct guess it already tried; that solves it."""
+    ex = E.chained_form(7)
+    S = kinematic_optimal_control(ex.basis, ex.cost)
+    end = dict(zip(ex.basis.q, (0.8217872392939818, 0.9978360528992649, -0.9229397224521734, 0.05245976909946082,
+                                0.24740320490095313, -0.5976767528325548, 0.15568513946418228)))
+    with pytest.raises(ConvergenceError) as err:
+        solve(S, ex.T, ex.start, end)
+    sol = err.value.solution
+    assert sol.info["rescue"]["verdict"] == "Newton from the fine direct solution failed"
+    assert "Tried already: Newton from a fine direct collocation" in str(err.value)
+    assert "method='direct', intervals=64" in str(err.value)
+    direct = solve(S, ex.T, ex.start, end, method="direct", intervals=64)
+    assert direct.converged and direct.cost == pytest.approx(sol.info["rescue"]["direct_cost"], rel=1e-4)
 
 
 def test_when_every_seed_fails_newton_is_seeded_from_a_fine_direct_collocation(heis, monkeypatch):

@@ -16,6 +16,7 @@ from .model import TwoPoint, compile
 from .options import DEFAULT_STARTS, SolveOptions
 from .scipy_path import solve_scipy
 from .search import Search, flag_cheaper_edge, plan
+from .seeding import collocate
 
 __all__ = ["solve", "SolutionWarning"]
 
@@ -110,6 +111,20 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
             sol, first = second, sol
             flag_cheaper_edge(sol, first)
         sol.info["widened"] = record
+    if _should_reseed(sol, guess, opts):
+        # The coarse collocation misjudged the extremal's cost by more than RESEED_ERROR: its basins are
+        # then no guide either (a 3-link arm's seeds cost 214 for motions of 354–359).  The seeding is
+        # repeated on a 4× finer collocation, and the cheaper verified extremal is kept.
+        finer = replace(opts, collocation_intervals=4 * opts.collocation_intervals)
+        bar = _bar_on_grid(tp, sol, finer)
+        second = _solve_configuration(tp, guess, finer, memo, bar)
+        record = {"collocation_intervals": finer.collocation_intervals, "seed_error": sol.info["seed_error"],
+                  "cost_before": sol.cost, "cost_after": second.cost, "converged": second.converged,
+                  "bar": None if bar is None else bar[1]}
+        if second.converged and second.cost < sol.cost * (1 - 1e-9):
+            sol, first = second, sol
+            flag_cheaper_edge(sol, first)
+        sol.info["reseeded"] = record
     if _should_rescue(sol, guess, opts):
         sol = _rescue_with_direct(tp, sol, opts, memo)
     if opts.method == "indirect" and verification.suspect(sol):
@@ -125,12 +140,28 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
     return sol
 
 
-def _solve_configuration(tp, guess, opts, memo=None) -> Solution:
-    """The literal end point, or every chart representative of it that can matter."""
+def _solve_configuration(tp, guess, opts, memo=None, bar=None) -> Solution:
+    """The literal end point, or every chart representative of it that can matter (``bar``: see
+    :func:`_bar_on_grid`)."""
     ends = representatives.candidates(tp, opts)
     if len(ends) == 1:
-        return _solve_point(tp, guess, opts, memo)
-    return representatives.search(tp, ends, lambda tp_: _solve_point(tp_, guess, opts, memo), opts)
+        return _solve_point(tp, guess, opts, memo, bar)
+    return representatives.search(tp, ends, lambda tp_: _solve_point(tp_, guess, opts, memo, bar), opts)
+
+
+def _bar_on_grid(tp, sol, opts):
+    """(end point, cost) of the collocation on ``opts``' seeding grid started from the extremal ``sol``.
+
+    A seed of that grid that is not cheaper than this can only lead back to the extremal already
+    found or to a costlier one, so the reseeded search refines only the seeds below it (None: no bar).
+    """
+    end = sol.representative["end"] if sol.representative else tp.end
+    tp_end = TwoPoint.build(tp.cp, tp.T, tp.start, end) if sol.representative else tp
+    try:
+        dsol = collocate(tp_end, intervals=opts.collocation_intervals, tol=opts.collocation_tol, guess=sol)[0]
+    except Exception:  # noqa: BLE001 - the bar only saves time; without it every seed is refined
+        return None
+    return None if dsol is None else (dict(tp_end.end), float(dsol.attempt_cost))
 
 
 def _should_widen(sol, guess, opts) -> bool:
@@ -138,6 +169,18 @@ def _should_widen(sol, guess, opts) -> bool:
     or that a cheaper interior seed leaves in doubt."""
     return (sol.converged and guess is None and opts.starts is None and opts.method == "indirect"
             and bool({"not-confirmed-minimum", "cheaper-seed-unresolved"} & set(sol.flags)))
+
+
+#: Relative gap between the extremal returned and its coarse collocation seed's cost above which the default
+#: search is repeated on a 4× finer collocation (the sweep's systems stay below 0.012, a 2-link arm below 0.04).
+RESEED_ERROR = 0.10
+
+
+def _should_reseed(sol, guess, opts) -> bool:
+    """The default search (no guess, ``starts`` not given) returned an extremal whose coarse seed misjudged
+    its cost by more than :data:`RESEED_ERROR`."""
+    return (sol.converged and guess is None and opts.starts is None and opts.method == "indirect"
+            and opts.seeding == "collocation" and sol.info.get("seed_error", 0.0) > RESEED_ERROR)
 
 
 def _should_rescue(sol, guess, opts) -> bool:
@@ -167,6 +210,11 @@ def _rescue_with_direct(tp, sol, opts, memo) -> Solution:
               "time": time.perf_counter() - t0}
     if not second.converged:
         sol.info["rescue"] = {**record, "verdict": "Newton from the fine direct solution failed"}
+        # The reason's own next steps include a guess from the direct method: say that it was tried.
+        sol.reason = (f"{sol.reason} Tried already: Newton from a fine direct collocation ({ref.attempt_cost:.10g} "
+                      "on 32 intervals) failed too, so a direct guess will not help: solve it with "
+                      "method='direct', intervals=64 (verified by re-integration, not by the necessary "
+                      "conditions; refine the grid further if that check fails).")
         return sol
     # One seed reached it: nothing confirms it is the cheapest extremal.
     second.flags = sorted(set(second.flags) | {"not-confirmed-minimum"})
@@ -223,10 +271,12 @@ def _cross_check_with_direct(tp, sol, opts) -> Solution:
     return finalize(sol, sol.checks + [check], solver_message=sol.reason)
 
 
-def _solve_point(tp, guess, opts, memo=None) -> Solution:
+def _solve_point(tp, guess, opts, memo=None, bar=None) -> Solution:
     """One two-point problem (one end point), by the chosen method; never raises for a failed solve.
 
-    ``memo`` carries the attempts of earlier searches of the same call, which repeat seeds.
+    ``memo`` carries the attempts of earlier searches of the same call, which repeat seeds; ``bar``
+    (end point, cost) lets the search skip the collocation seeds of that end point that are not
+    cheaper than the cost (:func:`_bar_on_grid`).
     """
     precheck(tp)
     if opts.method == "direct":
@@ -234,7 +284,7 @@ def _solve_point(tp, guess, opts, memo=None) -> Solution:
     if opts.method == "solve_bvp":
         return solve_scipy(tp, guess, opts)
     seeds, note = plan(tp, guess, opts)
-    search = Search(tp, opts, memo)
+    search = Search(tp, opts, memo, bar=bar[1] if bar is not None and bar[0] == dict(tp.end) else None)
     r = nonholonomic_rank(tp)
     if r is not None and r < tp.system.basis.n and guess is None and opts.seeding == "collocation" and \
             not any(s.kind == "collocation" for s, _ in seeds):

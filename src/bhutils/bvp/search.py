@@ -60,6 +60,8 @@ __all__ = ["Search", "plan", "flag_cheaper_edge"]
 
 #: A collocation seed costlier than the best extremal by more than this (or the observed error) is not refined.
 SKIP_MARGIN = 0.10
+#: A reseeded search refines only the seeds cheaper than its bar by more than this (relative).
+BAR_MARGIN = 1e-4
 
 
 def _costlier_than_seed(cost: float, seed) -> bool:
@@ -145,8 +147,11 @@ def _is_twin(att) -> bool:
 class Search:
     """The attempts and verified extremals of one two-point problem ``tp`` under ``opts``."""
 
-    def __init__(self, tp, opts, memo: dict | None = None):
+    def __init__(self, tp, opts, memo: dict | None = None, bar: float | None = None):
         self.tp, self.opts = tp, opts
+        # The collocation cost, on this search's grid, of an extremal found before (a reseeded search):
+        # a seed that is not cheaper leads back to it or to a costlier one and is not refined.
+        self.bar = bar
         # Attempts of earlier searches of the same call (the default's widening repeats its first seeds).
         self._memo = memo if memo is not None else {}
         self.attempts: list[Attempt] = []
@@ -205,6 +210,10 @@ class Search:
                                   "collocation minimum at the chart's edge", finest=finer)
             seed = replace(finer, index=seed.index,
                            refine=lambda N=None, coarse=seed: coarse.refine(N) if N is not None else None)
+        if self.bar is not None and seed.kind == "collocation" and seed.cost is not None and \
+                seed.cost >= self.bar * (1 - BAR_MARGIN):
+            return self._skip(seed, f"its collocation cost {seed.cost:.6g} is not below {self.bar:.6g}, that of the "
+                                    "extremal found before on the same grid", "not below the earlier extremal")
         if seed.kind == "collocation" and seed.cost is not None and best is not None and \
                 seed.cost > best * (1 + self._margin) + 1e-12:
             return self._skip(seed, f"its collocation cost {seed.cost:.6g} exceeds the best extremal {best:.6g} by "
@@ -297,7 +306,10 @@ class Search:
             nxt = replace(self._memo[key], escalations=list(self._memo[key].escalations))
         else:
             nxt = self._escalate_fine(seed, att, i)
-            if not nxt.ok and (not nxt.edge or self._best_cost() is None):
+            if not nxt.ok and self.bar is not None:
+                # A reseeded search: the first search, with its random-continuation fallback, already ran.
+                nxt.escalations.append("random-seed fallback not tried: a reseeded search")
+            elif not nxt.ok and (not nxt.edge or self._best_cost() is None):
                 other = seeding.random_seed(tp, seed.index, seed=opts.seed, amplitude=opts.amplitude)
                 nxt = self._refine(other, True, self._rngs.pop(i), nxt)
                 nxt.origin, nxt.edge = seed, att.edge
@@ -482,7 +494,15 @@ class Search:
                 best, best_i = sol, i
                 break
         if best is None:
-            failed = min(self.attempts, key=lambda a: a.residual if np.isfinite(a.residual) else np.inf)
+            tried = [a for a in self.attempts if a.M > 0]
+            if tried:
+                failed = min(tried, key=lambda a: a.residual if np.isfinite(a.residual) else np.inf)
+            else:
+                # Every seed was recorded without a Newton run (a reseeded search whose seeds are none of
+                # them below its bar): report the first seed itself, as a failure.
+                a0, M = self.attempts[0], self.opts.segments
+                failed = replace(a0, V=a0.seed.nodes(self.tp, M), M=M, K=self.opts.steps,
+                                 reason=a0.reason or a0.strategy)
             best = self._solution(failed, verify=failed.ok and failed.M > 0) if failed.M else None
             if best is None:
                 raise RuntimeError("no attempt to report")  # pragma: no cover - every seed makes an attempt
@@ -499,6 +519,13 @@ class Search:
             if _costlier_than_seed(best.cost, batt.seed):
                 best.flags = sorted(set(best.flags) | {"costlier-than-seed"})
             best.flags = sorted(set(best.flags) | self._cheaper_seeds(best))
+            # How far the coarse collocation's costs were from the extremals they led to (the median over the
+            # converged interior seeds, so that one seed whose Newton run left its basin does not decide): a
+            # coarse grid that misjudges costs by this much also misplaces its basins (the driver reseeds).
+            gaps = [abs(a.cost - a.source.cost) / max(abs(a.cost), 1e-300) for a in good
+                    if a.source.kind == "collocation" and a.source.cost is not None and not a.edge]
+            if gaps:
+                best.info["seed_error"] = float(np.median(gaps))
         distinct = []
         for a in sorted(good, key=lambda a: a.cost):
             if not any(abs(a.cost - d.cost) <= 1e-7 * (1 + abs(d.cost)) for d in distinct):
