@@ -731,6 +731,23 @@ def test_a_coarse_grid_that_misjudges_the_costs_is_replaced_by_a_finer_one():
     assert seeded.solver_success and seeded.attempt_cost == pytest.approx(sol.cost, rel=1e-5)
 
 
+def test_a_reseeded_search_whose_cheaper_seeds_fail_flags_the_extremal():
+    """The chained form with 7 coordinates to a random end point (draw 1 of benchmarks/unseen_systems.py):
+    two seeds reach 45.195, whose coarse seeds misjudged it by 32 %; the reseeded search on 12 intervals
+    has a collocation minimum of 42.52, below that extremal's 45.12 on the same grid, and Newton fails from
+    it (the 12-start direct reference is 42.572).  The extremal used to be returned as a plain success;
+    it is now flagged cheaper-seed-unresolved, which warns."""
+    ex = E.chained_form(7)
+    S = kinematic_optimal_control(ex.basis, ex.cost)
+    end = dict(zip(ex.basis.q, (0.1435389516304424, -0.02803037842919287, -0.2989740125538314, 0.8666707237761015,
+                                -0.27290682071345085, 0.5666015712304322, -0.1183370176793892)))
+    with pytest.warns(UserWarning, match="cheaper-seed-unresolved"):
+        sol = solve(S, ex.T, ex.start, end)
+    assert sol.converged and "cheaper-seed-unresolved" in sol.flags
+    record = sol.info["reseeded"]
+    assert not record["converged"] and min(record["unresolved_below_bar"]) < 0.99 * record["bar"] < sol.cost
+
+
 def _chained_constant_control_end(n, v1=1.01, v2=0.52):
     """The chained form's end point that the constant controls (v1, v2) reach at T = 1 (cost ½(v1² + v2²), μ = 0)."""
     ex = E.chained_form(n)

@@ -101,30 +101,19 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
     if _should_widen(sol, guess, opts):
         # Only one seed reached the extremal: before returning it, ask twice as many seeds (the first
         # ones are the same seeds, so the result cannot get costlier).  This catches most misses.
-        wider = replace(opts, starts=2 * DEFAULT_STARTS)
-        second = _solve_configuration(tp, guess, wider, memo)
-        record = {"starts": wider.starts, "cost_before": sol.cost, "cost_after": second.cost,
-                  "converged": second.converged}
         # Only a cheaper extremal replaces it: the same one reached again by more seeds is still
         # not shown to be the minimum, and keeps its flag.
-        if second.converged and second.cost < sol.cost * (1 - 1e-9):
-            sol, first = second, sol
-            flag_cheaper_edge(sol, first)
-        sol.info["widened"] = record
+        wider = replace(opts, starts=2 * DEFAULT_STARTS)
+        sol = _search_again(tp, guess, sol, wider, memo, "widened", {"starts": wider.starts})
     if _should_reseed(sol, guess, opts):
-        # The coarse collocation misjudged the extremal's cost by more than RESEED_ERROR: its basins are
+        # The coarse collocation misjudged the extremals' costs by more than RESEED_ERROR: its basins are
         # then no guide either (a 3-link arm's seeds cost 214 for motions of 354–359).  The seeding is
-        # repeated on a 4× finer collocation, and the cheaper verified extremal is kept.
+        # repeated on a 4× finer collocation, its seeds refined only below the extremal's cost there.
         finer = replace(opts, collocation_intervals=4 * opts.collocation_intervals)
         bar = _bar_on_grid(tp, sol, finer)
-        second = _solve_configuration(tp, guess, finer, memo, bar)
-        record = {"collocation_intervals": finer.collocation_intervals, "seed_error": sol.info["seed_error"],
-                  "cost_before": sol.cost, "cost_after": second.cost, "converged": second.converged,
-                  "bar": None if bar is None else bar[1]}
-        if second.converged and second.cost < sol.cost * (1 - 1e-9):
-            sol, first = second, sol
-            flag_cheaper_edge(sol, first)
-        sol.info["reseeded"] = record
+        sol = _search_again(tp, guess, sol, finer, memo, "reseeded",
+                            {"collocation_intervals": finer.collocation_intervals,
+                             "seed_error": sol.info["seed_error"], "bar": None if bar is None else bar[1]}, bar)
     if _should_rescue(sol, guess, opts):
         sol = _rescue_with_direct(tp, sol, opts, memo)
     if opts.method == "indirect" and verification.suspect(sol):
@@ -147,6 +136,25 @@ def _solve_configuration(tp, guess, opts, memo=None, bar=None) -> Solution:
     if len(ends) == 1:
         return _solve_point(tp, guess, opts, memo, bar)
     return representatives.search(tp, ends, lambda tp_: _solve_point(tp_, guess, opts, memo, bar), opts)
+
+
+def _search_again(tp, guess, sol, opts, memo, name: str, record: dict, bar=None) -> Solution:
+    """A second search with other options; its extremal replaces ``sol`` only if it is cheaper.
+
+    ``info[name]`` records the two costs.  The replaced Solution's edge evidence carries over
+    (:func:`flag_cheaper_edge`).
+    """
+    second = _solve_configuration(tp, guess, opts, memo, bar)
+    record = {**record, "cost_before": sol.cost, "cost_after": second.cost, "converged": second.converged}
+    if second.converged and second.cost < sol.cost * (1 - 1e-9):
+        sol, first = second, sol
+        flag_cheaper_edge(sol, first)
+    elif second.info.get("unresolved_below_bar"):
+        # The finer seeding saw clearly cheaper collocation minima that led to no extremal.
+        record["unresolved_below_bar"] = second.info["unresolved_below_bar"]
+        sol.flags = sorted(set(sol.flags) | {"cheaper-seed-unresolved"})
+    sol.info[name] = record
+    return sol
 
 
 def _bar_on_grid(tp, sol, opts):
@@ -172,7 +180,8 @@ def _should_widen(sol, guess, opts) -> bool:
 
 
 #: Relative gap between the extremal returned and its coarse collocation seed's cost above which the default
-#: search is repeated on a 4× finer collocation (the sweep's systems stay below 0.012, a 2-link arm below 0.04).
+#: search is repeated on a 4× finer collocation (measured: the sweep's systems up to 0.031, a 2-link arm up to
+#: 0.041, a 3-link arm 0.16–0.39, the 6-link arm 0.81).
 RESEED_ERROR = 0.10
 
 

@@ -62,6 +62,8 @@ __all__ = ["Search", "plan", "flag_cheaper_edge"]
 SKIP_MARGIN = 0.10
 #: A reseeded search refines only the seeds cheaper than its bar by more than this (relative).
 BAR_MARGIN = 1e-4
+#: A failed seed of a reseeded search this much below its bar (relative) flags the earlier extremal.
+UNRESOLVED_MARGIN = 0.01
 
 
 def _costlier_than_seed(cost: float, seed) -> bool:
@@ -535,6 +537,13 @@ class Search:
                            "solution": best if a is chosen else self._solution(a, verify=False)} for a in distinct]
         # A verified extremal needs only the edge motions cheaper than itself (the same list as its flag's).
         best.info["edge_minima"] = self.edge_minima(below=best.cost * (1 - 1e-6) if best.converged else np.inf)
+        if self.bar is not None:
+            # Seeds of a reseeded search clearly cheaper than its bar that led to no extremal: evidence that
+            # the extremal found before is not the minimum (the driver flags it).
+            best.info["unresolved_below_bar"] = sorted(
+                a.source.cost for a in self.attempts
+                if not a.ok and a.M > 0 and not a.edge and a.source.kind == "collocation" and
+                a.source.cost is not None and a.source.cost < self.bar * (1 - UNRESOLVED_MARGIN))
         best.info.update(seeds=len(self.attempts), converged_seeds=len(good), singular_starts=self.singular,
                          attempts=[a.log() for a in self.attempts],
                          iterations=sum(a.iterations for a in self.attempts), distinct_extremals=len(distinct))
