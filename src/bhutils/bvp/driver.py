@@ -1,4 +1,16 @@
-"""The driver: :func:`solve`, a short loop over the stages."""
+"""The driver: :func:`solve`, a short loop over the stages.
+
+After the search of the end point (or of its chart representatives), the default (no guess,
+``starts`` not given) may search again, each time keeping the cheaper verified extremal:
+
+1. **widen**: twice the starts, when no second seed confirms the extremal;
+2. **reseed**: a 4× finer seeding grid, when the coarse seeds misjudged the extremals' costs
+   by more than :data:`RESEED_ERROR` (its seeds refined only below the extremal's cost on
+   that grid; clearly cheaper ones that fail flag ``cheaper-seed-unresolved``);
+3. **rescue**: Newton from a fine direct collocation, when every seed failed;
+4. **cross-check**: a suspect extremal (huge, ill-determined multipliers) against a fine
+   direct collocation, restarted from it or refused.
+"""
 
 from __future__ import annotations
 
