@@ -110,14 +110,19 @@ def reference(S, E, end):
     return sol.attempt_cost, on_boundary(sol)
 
 
-def run(names, draws: int, seed: int = 2026):
+def run(names, draws: int, seed: int = 2026, systems=None):
+    """The sweep over ``names`` of ``systems`` (default :data:`SYSTEMS`; ranges None: every coordinate
+    in (−1, 1)): the table's rows and one record per draw."""
     from bhutils import examples as X
     from bhutils import solve
 
+    systems = SYSTEMS if systems is None else systems
     rows, records = [], []
     for name in names:
-        make, ranges = SYSTEMS[name]
+        make, ranges = systems[name]
         E = make(X)
+        if ranges is None:
+            ranges = {str(q): (-1, 1) for q in E.basis.q}
         S = system_of(E)
         solve(S, E.T, E.start, E.end, parameters=E.values or None, raise_on_failure=False)  # compile once
         rng = np.random.default_rng([seed, sum(map(ord, name))])
@@ -168,8 +173,12 @@ def run(names, draws: int, seed: int = 2026):
     return rows, records
 
 
-def markdown(rows) -> str:
-    lines = ["### Robustness: the default `solve` against a 12-start fine direct multistart (and the edge-probe starts), random end points", "",
+HEADING = ("### Robustness: the default `solve` against a 12-start fine direct multistart (and the edge-probe "
+           "starts), random end points")
+
+
+def markdown(rows, heading: str = HEADING) -> str:
+    lines = [heading, "",
              "| system | draws | hits | better than direct | misses (flagged) | failures | no reference | "
              "reference at the chart's edge | success rate | median time (s) |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -188,19 +197,21 @@ def markdown(rows) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--draws", type=int, default=20)
+def main(argv=None, systems=None, draws: int = 20, description: str = __doc__, heading: str = HEADING):
+    """The command line; ``benchmarks/unseen_systems.py`` calls it with its own systems and heading."""
+    systems = SYSTEMS if systems is None else systems
+    ap = argparse.ArgumentParser(description=description.splitlines()[0])
+    ap.add_argument("--draws", type=int, default=draws)
     ap.add_argument("--systems", default=None, help="names separated by ';' (default: all)")
     ap.add_argument("--markdown", metavar="FILE")
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args(argv)
-    names = list(SYSTEMS) if args.systems is None else [n.strip() for n in args.systems.split(";") if n.strip()]
-    unknown = [n for n in names if n not in SYSTEMS]
+    names = list(systems) if args.systems is None else [n.strip() for n in args.systems.split(";") if n.strip()]
+    unknown = [n for n in names if n not in systems]
     if unknown:
-        ap.error(f"unknown systems {unknown}; known: {'; '.join(SYSTEMS)}")
-    rows, records = run(names, args.draws)
-    text = markdown(rows)
+        ap.error(f"unknown systems {unknown}; known: {'; '.join(systems)}")
+    rows, records = run(names, args.draws, systems=systems)
+    text = markdown(rows, heading)
     print(text)
     write_markdown(args.markdown, text)
     if args.json:

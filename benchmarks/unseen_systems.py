@@ -6,20 +6,17 @@ nearest system, every coordinate in (−1, 1) for the families), and the default
 compared with ``robustness.reference`` (the 12-start fine direct multistart and the edge-probe
 starts, refined).  The table has the columns of ``robustness.py``.
 
-Usage: python benchmarks/unseen_systems.py [--draws 8] [--systems "arm 3; chained 7"] [--markdown FILE] [--json FILE]
+Usage: python benchmarks/unseen_systems.py [--draws 8] [--systems "arm 3; chained form 7"] [--markdown FILE] [--json FILE]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import robustness as R  # noqa: E402  (puts src/ on the path through _common)
-from _common import write_markdown  # noqa: E402
 
 import sympy as sp  # noqa: E402
 
@@ -79,27 +76,8 @@ SYSTEMS = {
 
 
 def main(argv=None):
-    from bhutils import examples as X
-
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--draws", type=int, default=8)
-    ap.add_argument("--systems", help="names separated by '; ' (default: all)")
-    ap.add_argument("--markdown")
-    ap.add_argument("--json")
-    args = ap.parse_args(argv)
-    names = args.systems.split("; ") if args.systems else list(SYSTEMS)
-    for nm in names:
-        make, ranges = SYSTEMS[nm]
-        if ranges is None:
-            ranges = {str(q): (-1, 1) for q in make(X).basis.q}
-        R.SYSTEMS[nm] = (make, ranges)
-    rows, records = R.run(names, args.draws)
-    md = R.markdown(rows).replace("### Robustness:", "### Robustness on systems beyond the sweep:", 1)
-    print(md)
-    write_markdown(args.markdown, md)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(records, f, indent=1, default=str)
+    R.main(argv, systems=SYSTEMS, draws=8, description=__doc__,
+           heading=R.HEADING.replace("### Robustness:", "### Robustness on systems beyond the sweep:", 1))
 
 
 if __name__ == "__main__":

@@ -1080,8 +1080,7 @@ def _run_starts(tr, starts: int, guess, seed: int, perturbation: float, progress
         if i < len(guesses):
             v0 = tr.guess_from(guesses[i])
         else:
-            rng = np.random.default_rng([seed, i])
-            v0 = tr.default_guess(rng, perturbation, 1) if i == 0 else tr.default_guess(rng, 0.5, 2)
+            v0 = _start_guess(tr, seed, i, perturbation)
         attempts.append(tr.solve(v0))
         if progress is not None:
             res, st, _ = attempts[-1]
@@ -1089,8 +1088,15 @@ def _run_starts(tr, starts: int, guess, seed: int, perturbation: float, progress
     if mirror and not guesses and starts >= 1:
         # Start 0 is the straight path nudged one way; where the ends are nearly symmetric, the
         # nudge picks one of two mirror-image branches, and the other may be the cheaper one.
-        attempts.append(tr.solve(tr.default_guess(np.random.default_rng([seed, 0]), -perturbation, 1)))
+        attempts.append(tr.solve(_start_guess(tr, seed, 0, perturbation, sign=-1.0)))
     return attempts
+
+
+def _start_guess(tr, seed: int, i: int, perturbation: float, sign: float = 1.0):
+    """Start i's guess: start 0 the straight path with a small one-harmonic bump (``perturbation``), the
+    others larger two-harmonic bumps; ``sign=-1`` reverses the bump (the mirror image)."""
+    rng = np.random.default_rng([seed, i])
+    return tr.default_guess(rng, sign * perturbation, 1) if i == 0 else tr.default_guess(rng, sign * 0.5, 2)
 
 
 def collocation_starts(problem, T, start, end, *, parameters=None, intervals: int = 3, tol: float = 1e-2,

@@ -73,13 +73,21 @@ def _numeric_rank(M: sp.Matrix, symbols, samples: int = 4, seed: int = 0) -> int
     syms = sorted(symbols, key=str)
     best = 0
     for _ in range(samples):
-        point = {s: rng.uniform(0.2, 1.1) for s in syms}
-        try:
-            A = np.array(M.subs(point).evalf(), dtype=float)
-        except (TypeError, ValueError):
-            continue
-        best = max(best, int(np.linalg.matrix_rank(A, tol=1e-9 * max(1.0, np.abs(A).max()))))
+        r = _rank_at_point(M, {s: rng.uniform(0.2, 1.1) for s in syms})
+        if r is not None:
+            best = max(best, r)
     return best
+
+
+def _rank_at_point(M: sp.Matrix, point: dict) -> int | None:
+    """The numerical rank of M at one point (None where it cannot be evaluated or is not finite)."""
+    try:
+        A = np.array(M.subs(point).evalf(), dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if not np.all(np.isfinite(A)):
+        return None
+    return int(np.linalg.matrix_rank(A, tol=1e-9 * max(1.0, np.abs(A).max())))
 
 
 def _names(controls, k: int, default: str) -> tuple:
@@ -164,7 +172,7 @@ def _left_inverse(G: sp.Matrix, symbols, simplify) -> tuple[sp.Matrix, list]:
     return B, K
 
 
-def _annihilator(G: sp.Matrix, B: sp.Matrix, K: list, symbols, simplify) -> sp.Matrix:
+def _annihilator(G: sp.Matrix, B: sp.Matrix, K: list, symbols, simplify, coordinates=()) -> sp.Matrix:
     """m = n − k independent rows a with a·G = 0, from the rows of 1 − G·B (cleared of common factors).
 
     Rows of coordinates outside K have a 1 in their own column and 0 in the
@@ -180,7 +188,7 @@ def _annihilator(G: sp.Matrix, B: sp.Matrix, K: list, symbols, simplify) -> sp.M
     # 1 − cos²φ cos²θ, vanishes at θ = φ = 0 with its other entries, so a Ψ built from it is singular at the
     # origin, a chart singularity of this construction only.  Rows that stay independent at the special
     # points (the origin, and each coordinate at 0 alone) are preferred; the generic test is the fallback.
-    special = _special_points(G, symbols)
+    special = _special_points(G, symbols, coordinates)
     for pts in ([special] if special else []) + [None]:
         rows = list(fixed)
         for r in inside:
@@ -199,12 +207,12 @@ def _annihilator(G: sp.Matrix, B: sp.Matrix, K: list, symbols, simplify) -> sp.M
     return sp.Matrix.vstack(*[r.applyfunc(simplify) for r in rows]) if m else sp.zeros(0, n)
 
 
-def _special_points(G: sp.Matrix, symbols) -> list:
+def _special_points(G: sp.Matrix, symbols, coordinates) -> list:
     """Points where a model's trigonometric structure is special: every coordinate 0, and each coordinate at 0
     with the others random (parameters random); only those where the fields G have full rank."""
     rng = random.Random(1)
     syms = sorted(symbols, key=str)
-    coords = [s for s in syms if s in G.free_symbols]
+    coords = [s for s in syms if s in set(coordinates) and s in G.free_symbols]
     candidates = [{s: (0.0 if s in coords else rng.uniform(0.2, 1.1)) for s in syms}]
     for c in coords:
         candidates.append({s: (0.0 if s == c else rng.uniform(0.2, 1.1)) for s in syms})
@@ -213,16 +221,8 @@ def _special_points(G: sp.Matrix, symbols) -> list:
 
 def _rank_at(M: sp.Matrix, points) -> int:
     """The smallest rank of M at the given points (0 where it cannot be evaluated)."""
-    low = min(M.shape)
-    for pt in points:
-        try:
-            A = np.array(M.subs(pt).evalf(), dtype=float)
-        except (TypeError, ValueError):
-            return 0
-        if not np.all(np.isfinite(A)):
-            return 0
-        low = min(low, int(np.linalg.matrix_rank(A, tol=1e-9 * max(1.0, np.abs(A).max()))))
-    return low
+    ranks = [_rank_at_point(M, pt) for pt in points]
+    return 0 if None in ranks else min(ranks, default=min(M.shape))
 
 
 def control_basis(coordinates: Sequence[sp.Symbol], fields, controls: Sequence | None = None, *,
@@ -279,7 +279,7 @@ def control_basis(coordinates: Sequence[sp.Symbol], fields, controls: Sequence |
                             "redundant ones")
     left, K = _left_inverse(G, free_symbols, simplify)
     if constraints is None:
-        A = _annihilator(G, left, K, free_symbols, simplify)
+        A = _annihilator(G, left, K, free_symbols, simplify, q)
     else:
         A = sp.Matrix(constraints)
         if A.shape != (m, n):

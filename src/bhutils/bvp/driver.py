@@ -169,14 +169,18 @@ def _search_again(tp, guess, sol, opts, memo, name: str, record: dict, bar=None)
     return sol
 
 
+def _returned_end(tp, sol):
+    """The two-point problem of the end point that ``sol`` reaches: its chart representative, if any."""
+    return TwoPoint.build(tp.cp, tp.T, tp.start, sol.representative["end"]) if sol.representative else tp
+
+
 def _bar_on_grid(tp, sol, opts):
     """(end point, cost) of the collocation on ``opts``' seeding grid started from the extremal ``sol``.
 
     A seed of that grid that is not cheaper than this can only lead back to the extremal already
     found or to a costlier one, so the reseeded search refines only the seeds below it (None: no bar).
     """
-    end = sol.representative["end"] if sol.representative else tp.end
-    tp_end = TwoPoint.build(tp.cp, tp.T, tp.start, end) if sol.representative else tp
+    tp_end = _returned_end(tp, sol)
     try:
         dsol = collocate(tp_end, intervals=opts.collocation_intervals, tol=opts.collocation_tol, guess=sol)[0]
     except Exception:  # noqa: BLE001 - the bar only saves time; without it every seed is refined
@@ -257,7 +261,7 @@ def _cross_check_with_direct(tp, sol, opts) -> Solution:
     If the direct method finds a cheaper motion, Newton is restarted from it; the cheaper
     verified extremal is returned, and if there is none the suspect one is refused.
     """
-    tp_end = TwoPoint.build(tp.cp, tp.T, tp.start, sol.representative["end"]) if sol.representative else tp
+    tp_end = _returned_end(tp, sol)
     try:
         ref = verification.direct_cross_check(tp_end)
     except Exception as exc:  # noqa: BLE001 - the check is extra; its failure is recorded, not fatal
