@@ -279,11 +279,13 @@ def test_singular_start_detected(heis):
 
 
 def test_not_converged(heis):
+    """One Newton iteration from a random smooth seed cannot converge (a collocation seed with its costate
+    estimates is now good enough for one iteration on Heisenberg)."""
     ex, cp = heis
     with pytest.raises(ConvergenceError) as err:
-        solve(cp, 1.0, ex.start, ex.end, max_iter=1, starts=1)
+        solve(cp, 1.0, ex.start, ex.end, max_iter=1, starts=1, seeding="random")
     assert err.value.solution is not None and not err.value.solution.converged
-    sol = solve(cp, 1.0, ex.start, ex.end, max_iter=1, starts=1, raise_on_failure=False)
+    sol = solve(cp, 1.0, ex.start, ex.end, max_iter=1, starts=1, seeding="random", raise_on_failure=False)
     assert not sol.converged and sol.reason
 
 
@@ -473,7 +475,11 @@ def test_an_edge_seed_whose_finer_collocation_leaves_the_edge_is_refined(heis, m
     sol = solve(cp, 1.0, ex.start, ex.end, starts=2, max_segments=32)
     second = sol.info["attempts"][1]
     assert second["seed"] == "collocation 1 (4× finer)" and second["ok"]
-    assert abs(second["cost"] - math.pi) <= 1e-9 * math.pi
+    # The same extremal to the search's confirmation tolerance (1e-7).  The attempt is not the one returned,
+    # and is not verified: it stops at 8e-9 above π (its Newton run on 16 segments stalls at residual 5e-9
+    # along the circles' rotation family, and 32 segments × 1 step is accepted at residual 1.6e-10).
+    assert abs(second["cost"] - math.pi) <= 1e-7 * math.pi
+    assert sol.converged and abs(sol.cost - math.pi) <= 1e-9 * math.pi
     assert "not-confirmed-minimum" not in sol.flags  # the second seed confirms the first
 
 
@@ -689,15 +695,24 @@ def test_a_seed_whose_newton_run_leaves_its_basin_is_refined_from_its_finer_coll
     (5.513, reached by three of the four starts) led Newton to an extremal of 6.060, and the default returned
     another of 5.5377 unflagged.  An extremal more than 5 % costlier than its own seed means that Newton left
     the seed's basin; the seed's 4× finer collocation then reaches the minimum 5.48222, which a 12-start
-    direct multistart on 16 intervals does not beat and a 64-interval collocation seeded with it confirms."""
+    direct multistart on 16 intervals does not beat and a 64-interval collocation seeded with it confirms.
+    (That was with the multipliers recovered from the seeds' coordinates; with the collocations' estimates
+    the default reaches 5.48222 from its first seed.)"""
+    from bhutils.bvp import seeding
     from bhutils.direct import solve_direct
 
     car = E.car()
     S = kinematic_optimal_control(car.basis, car.cost)
     end = {**car.end, **dict(zip(car.basis.q, (-0.446206491997557, -0.500667847143712, -1.018716735900277,
                                               -0.03167399221543632)))}
-    sol = solve(S, car.T, car.start, end)
+    default = solve(S, car.T, car.start, end)  # the seeds' own multiplier estimates reach it directly
+    assert default.converged and default.cost < 5.49
+    # With recovered multipliers (the seeds of the forms other than Theorems 1 and 2) Newton leaves the basin.
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(seeding, "ESTIMATED", {})
+        sol = solve(S, car.T, car.start, end)
     _assert_good(sol)
+    assert sol.cost == pytest.approx(default.cost, rel=1e-9)
     assert sol.info["attempts"][0]["seed"] == "collocation 0, mirrored (4× finer)" and sol.cost < 5.49
     assert set(sol.flags) <= {"not-confirmed-minimum"}
     multistart = solve_direct(S, car.T, car.start, end, intervals=16, starts=12, seed=1, chart=True)
@@ -731,16 +746,24 @@ def test_a_coarse_grid_that_misjudges_the_costs_is_replaced_by_a_finer_one():
     assert seeded.solver_success and seeded.attempt_cost == pytest.approx(sol.cost, rel=1e-5)
 
 
-def test_a_reseeded_search_whose_cheaper_seeds_fail_flags_the_extremal():
+def test_a_reseeded_search_whose_cheaper_seeds_fail_flags_the_extremal(monkeypatch):
     """The chained form with 7 coordinates to a random end point (draw 1 of benchmarks/unseen_systems.py):
     two seeds reach 45.195, whose coarse seeds misjudged it by 32 %; the reseeded search on 12 intervals
     has a collocation minimum of 42.52, below that extremal's 45.12 on the same grid, and Newton fails from
     it (the 12-start direct reference is 42.572).  The extremal used to be returned as a plain success;
-    it is now flagged cheaper-seed-unresolved, which warns."""
+    it is now flagged cheaper-seed-unresolved, which warns.  (That was with the multipliers recovered from
+    the seeds' coordinates; with the collocations' estimates the default reaches 42.572.)"""
+    from bhutils.bvp import driver, seeding
+
     ex = E.chained_form(7)
     S = kinematic_optimal_control(ex.basis, ex.cost)
     end = dict(zip(ex.basis.q, (0.1435389516304424, -0.02803037842919287, -0.2989740125538314, 0.8666707237761015,
                                 -0.27290682071345085, 0.5666015712304322, -0.1183370176793892)))
+    default = solve(S, ex.T, ex.start, end)  # the seeds' own multiplier estimates reach the reference
+    assert default.converged and default.cost == pytest.approx(42.572, rel=1e-4)
+    # With recovered multipliers, and without the rescue that now follows such a flag:
+    monkeypatch.setattr(seeding, "ESTIMATED", {})
+    monkeypatch.setattr(driver, "RESCUE_CANDIDATES", 0)
     with pytest.warns(UserWarning, match="cheaper-seed-unresolved"):
         sol = solve(S, ex.T, ex.start, end)
     assert sol.converged and "cheaper-seed-unresolved" in sol.flags
@@ -812,23 +835,103 @@ def test_the_chained_form_with_10_and_12_coordinates_is_solved_by_default(n):
         assert check["direct_cost"] == pytest.approx(exact, rel=1e-6)
 
 
-def test_when_newton_fails_even_from_the_fine_direct_collocation_the_error_says_use_the_direct_method():
-    """The chained form with 7 coordinates to a random end point (not the constant-control one): every seed
-    fails, and so does the rescue's Newton from the fine direct collocation.  The error's next step is then
-    the direct method on a fine grid (on the default 20 intervals it fails its re-integration check), not
-    the direct guess it already tried; that solves it."""
+def _chained_7_random_end():
     ex = E.chained_form(7)
     S = kinematic_optimal_control(ex.basis, ex.cost)
     end = dict(zip(ex.basis.q, (0.8217872392939818, 0.9978360528992649, -0.9229397224521734, 0.05245976909946082,
                                 0.24740320490095313, -0.5976767528325548, 0.15568513946418228)))
+    return ex, S, end
+
+
+def test_the_direct_estimates_of_the_multipliers_let_the_seeds_solve_what_recovered_ones_could_not(monkeypatch):
+    """The chained form with 7 coordinates to a random end point.  With the multipliers recovered by
+    differentiating the seeds' coordinates every seed fails (μ₅ came out 10⁵ times too large from a
+    64-interval minimum); with the collocations' own estimates of u^I and μ_σ the seeds solve it, with no
+    rescue.  The cost is confirmed by the direct method on 256 intervals (a second method)."""
+    from bhutils.bvp import seeding
+
+    ex, S, end = _chained_7_random_end()
+    sol = solve(S, ex.T, ex.start, end)
+    assert sol.converged and "rescue" not in sol.info
+    direct = solve(S, ex.T, ex.start, end, method="direct", intervals=256, starts=4)
+    assert direct.converged and sol.cost == pytest.approx(direct.cost, rel=1e-8)
+    monkeypatch.setattr(seeding, "ESTIMATED", {})
+    recovered = solve(S, ex.T, ex.start, end)
+    assert all(not a["ok"] for a in recovered.info["rescue"]["failed_seeds"])
+    assert recovered.cost == pytest.approx(sol.cost, rel=1e-9)
+
+
+def test_when_every_seed_fails_the_rescue_seeds_newton_from_a_direct_multistart():
+    """The chained form with 9 coordinates to a random end point: every seed fails; Newton from the rescue's
+    direct minima (a 12-start multistart on 16 intervals, refined to 32) reaches an extremal, confirmed by a
+    128-interval collocation started from it (a second method)."""
+    from bhutils.direct import solve_direct
+
+    ex = E.chained_form(9)
+    S = kinematic_optimal_control(ex.basis, ex.cost)
+    end = dict(zip(ex.basis.q, (-0.623599244607342, -0.04445487797008507, -0.7195288716390278, 0.407133135632477,
+                                0.42339036843394906, 0.40584075886362614, -0.1764472568399158, 0.23204504756933697,
+                                0.6563894706154156)))
+    sol = solve(S, ex.T, ex.start, end)
+    rescue = sol.info["rescue"]
+    assert rescue["verdict"] == "seeded from a fine direct collocation after every seed failed"
+    assert all(not a["ok"] for a in rescue["failed_seeds"]) and "not-confirmed-minimum" in sol.flags
+    assert sol.cost <= min(rescue["grids"][0]["direct_costs"]) * (1 + 1e-3)
+    seeded = solve_direct(S, ex.T, ex.start, end, intervals=128, guess=sol, chart=True)
+    assert seeded.converged and sol.cost == pytest.approx(seeded.cost, rel=1e-7)
+
+
+def test_the_rescue_climbs_a_ladder_of_direct_grids(monkeypatch):
+    """With recovered multipliers (as for the forms other than Theorems 1 and 2) Newton fails from the
+    chained form's 32-interval direct minimum (its basin is narrower than that grid's error); from the same
+    minimum refined to 64 intervals it converges.  Confirmed by the direct method on 256 intervals."""
+    from bhutils.bvp import seeding
+
+    monkeypatch.setattr(seeding, "ESTIMATED", {})
+    ex, S, end = _chained_7_random_end()
+    sol = solve(S, ex.T, ex.start, end)
+    rescue = sol.info["rescue"]
+    assert rescue["verdict"] == "seeded from a fine direct collocation after every seed failed"
+    assert max(g["intervals"] for g in rescue["grids"]) > 32
+    direct = solve(S, ex.T, ex.start, end, method="direct", intervals=256, starts=4)
+    assert direct.converged and sol.converged and sol.cost == pytest.approx(direct.cost, rel=1e-8)
+
+
+def test_a_cheaper_direct_minimum_that_newton_cannot_reach_flags_the_extremal(monkeypatch):
+    """The same problem with the rescue's ladder cut to 32 intervals: the cheapest direct minimum (49.84) leads
+    to no extremal, a costlier one (66.50) does.  It is returned, flagged and with a warning, never as a plain
+    success."""
+    from bhutils.bvp import driver, seeding
+
+    monkeypatch.setattr(seeding, "ESTIMATED", {})
+    monkeypatch.setattr(driver, "RESCUE_INTERVALS", (32,))
+    ex, S, end = _chained_7_random_end()
+    with pytest.warns(UserWarning, match="cheaper-seed-unresolved"):
+        sol = solve(S, ex.T, ex.start, end)
+    unresolved = sol.info["rescue"]["unresolved_direct_costs"]
+    assert sol.converged and unresolved and max(unresolved) < sol.cost * (1 - 0.01)
+    assert "cheaper-seed-unresolved" in sol.flags
+
+
+def test_when_newton_fails_even_from_the_fine_direct_collocation_the_error_says_use_the_direct_method(monkeypatch):
+    """The same problem with the rescue's ladder cut to one candidate on 32 intervals: nothing is verified.
+    The error's next step is then the direct method on a finer grid, not the direct guess it already tried;
+    that solves it."""
+    from bhutils.bvp import driver, seeding
+
+    monkeypatch.setattr(seeding, "ESTIMATED", {})
+    monkeypatch.setattr(driver, "RESCUE_INTERVALS", (32,))
+    monkeypatch.setattr(driver, "RESCUE_CANDIDATES", 1)
+    ex, S, end = _chained_7_random_end()
     with pytest.raises(ConvergenceError) as err:
         solve(S, ex.T, ex.start, end)
     sol = err.value.solution
-    assert sol.info["rescue"]["verdict"] == "Newton from the fine direct solution failed"
-    assert "Tried already: Newton from a fine direct collocation" in str(err.value)
+    assert sol.info["rescue"]["verdict"] == "Newton from the fine direct solutions failed"
+    assert "Tried already: Newton from fine direct collocation minima" in str(err.value)
     assert "method='direct', intervals=64" in str(err.value)
-    direct = solve(S, ex.T, ex.start, end, method="direct", intervals=64)
-    assert direct.converged and direct.cost == pytest.approx(sol.info["rescue"]["direct_cost"], rel=1e-4)
+    direct = solve(S, ex.T, ex.start, end, method="direct", intervals=64, starts=4)
+    assert direct.converged
+    assert direct.cost == pytest.approx(min(sol.info["rescue"]["grids"][0]["direct_costs"]), rel=1e-4)
 
 
 def test_when_every_seed_fails_newton_is_seeded_from_a_fine_direct_collocation(heis, monkeypatch):

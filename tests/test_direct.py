@@ -190,7 +190,7 @@ def test_multistart_records_every_start():
     E = examples.falling_disc()
     sol = solve_direct(E, intervals=8, starts=3, seed=1)
     costs = sol.info["start_costs"]
-    assert len(costs) == 3
+    assert len(costs) == 3 + 1  # and start 0's mirror image
     good = [c for c in costs if c is not None]
     assert good and sol.cost == pytest.approx(min(good))
     assert sol.extremals[0]["cost"] == pytest.approx(sol.cost)

@@ -91,9 +91,21 @@ def test_an_integrable_constraint_is_recognised():
     B = control_basis([x, y, z], [[1, 0], [0, 1], [y, x]], ["v_x", "v_y"])
     S = kinematic_optimal_control(B, sum(u**2 for u in B.u_free) / 2)
     # Wholly integrable: the multiplier of the constraint is not determined, so Newton's equation is
-    # singular even on the leaf.  The failure names the cause and the next step (coordinates on the leaf).
-    with pytest.raises(ConvergenceError, match="not completely nonholonomic.*coordinates on the leaf"):
-        solve(S, 1.0, {x: 0, y: 0, z: 0}, {x: 1.0, y: 0.5, z: 0.5})  # xy − z = 0 at both ends
+    # singular even on the leaf.  From a seed with the collocation's own estimate of the multiplier, the
+    # truncated Newton step leaves it where it is and converges to the straight line on the leaf, whose cost
+    # ½(x(1)² + y(1)²) is the minimum; the extremal is flagged, and its undetermined multiplier warns.
+    with pytest.warns(UserWarning, match="possibly-abnormal"):
+        sol = solve(S, 1.0, {x: 0, y: 0, z: 0}, {x: 1.0, y: 0.5, z: 0.5})  # xy − z = 0 at both ends
+    assert sol.converged and sol.cost == pytest.approx(0.5 * (1.0**2 + 0.5**2), rel=1e-12)
+    assert {"holonomic-constraint", "possibly-abnormal"} <= set(sol.flags)
+    # From multipliers recovered by differentiating the seeds' coordinates it fails, and names the cause and
+    # the next step (coordinates on the leaf).
+    from bhutils.bvp import seeding
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(seeding, "ESTIMATED", {})
+        with pytest.raises(ConvergenceError, match="not completely nonholonomic.*coordinates on the leaf"):
+            solve(S, 1.0, {x: 0, y: 0, z: 0}, {x: 1.0, y: 0.5, z: 0.5})
     with pytest.raises(ConvergenceError, match="not completely nonholonomic"):
         solve(S, 1.0, {x: 0, y: 0, z: 0}, {x: 1.0, y: 0.5, z: 0.0})  # off the leaf: unreachable
 
@@ -101,7 +113,8 @@ def test_an_integrable_constraint_is_recognised():
 def test_a_failed_solve_is_unmistakably_not_a_result(car):
     E, S = car
     with pytest.raises(ConvergenceError) as err:
-        solve(S, E.T, E.start, E.end, max_iter=1, starts=1, max_segments=16)
+        # One Newton iteration from a random smooth seed (a collocation seed is now good enough for it).
+        solve(S, E.T, E.start, E.end, max_iter=1, starts=1, max_segments=16, seeding="random")
     sol = err.value.solution
     assert not sol.converged and sol.status != 0 and math.isnan(sol.cost)
     assert math.isfinite(sol.attempt_cost) or math.isnan(sol.attempt_cost)

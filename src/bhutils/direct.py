@@ -703,7 +703,8 @@ class _Transcription:
             raise KeyboardInterrupt("interrupted during IPOPT")
         return res, st, elapsed
 
-    def package(self, res, st, elapsed, extra_info, start, end, system, details=True, verify_tol=1e-3):
+    def package(self, res, st, elapsed, extra_info, start, end, system, details=True, verify_tol=1e-3, verify=None):
+        verify = details if verify is None else verify
         nx, nw, N, d = self.nx, self.nw, self.N, self.d
         nXb, nXc, _ = self.sizes
         K = N * d
@@ -757,9 +758,9 @@ class _Transcription:
             sol.boundary_residuals[s_] = {"start": float(x[i, 0] - self.x0[i]), "end": float(x[i, -1] - self.xT[i])}
             worst = max(worst, *map(abs, sol.boundary_residuals[s_].values()))
         checks = [Check("boundary residual", worst, max(self.tol, 1e-9), 2)]
-        if details and success:
+        if verify and success:
             checks += self.verify(Xb, Xc, W, float(res["f"]), sol, verify_tol)
-        elif not details:
+        elif not verify:
             sol.verification["method"] = "not verified (a seed for the indirect solver)"
         return finalize(sol, checks, solver_message=f"IPOPT: {info['status']}")
 
@@ -818,20 +819,26 @@ class _Transcription:
         import casadi as ca
 
         n, m = B.n, B.m
-        params = self.prob.parameters
-        vals = [self.values[s] for s in params]
-        cols = [B.Phi[i, j] for j in range(n) for i in range(n)]  # column-major
-        fPhi = to_casadi(cols, [B.q, params], "Phi")
-        qs = ca.SX.sym("q", n)
-        fPhi = ca.Function("Phi", [qs], [fPhi(qs, vals)])
+        if getattr(self, "_mu_functions", None) is None:
+            # Built once per transcription: the seeds ask for estimates on every solve.
+            params = self.prob.parameters
+            vals = [self.values[s] for s in params]
+            cols = [B.Phi[i, j] for j in range(n) for i in range(n)]  # column-major
+            fPhi = to_casadi(cols, [B.q, params], "Phi")
+            qs = ca.SX.sym("q", n)
+            fPhi = ca.Function("Phi", [qs], [fPhi(qs, vals)])
+            dL = None
+            if self.prob.kind == "kinematic":
+                xs, ws = ca.SX.sym("x", self.nx), ca.SX.sym("w", self.nw)
+                dL = ca.Function("dL", [xs, ws], [ca.gradient(self.L(xs, ws), ws)])
+            self._mu_functions = (fPhi, dL)
+        fPhi, dL = self._mu_functions
         Phi = np.array(fPhi.map(Xc.shape[1])(Xc[:n])).reshape(n, n, -1, order="F")
         pq = p[:n]
         quasi = -np.einsum("ik,ijk->jk", pq, Phi)  # −p·Φ_j at every LG point
         mu = quasi[:m]
         stationarity = None
-        if self.prob.kind == "kinematic":
-            xs, ws = ca.SX.sym("x", self.nx), ca.SX.sym("w", self.nw)
-            dL = ca.Function("dL", [xs, ws], [ca.gradient(self.L(xs, ws), ws)])
+        if dL is not None:
             g = np.array(dL.map(Xc.shape[1])(Xc, W))
             stationarity = float(np.max(np.abs(g - quasi[m:]))) if g.size else 0.0
         return mu, stationarity
@@ -939,8 +946,10 @@ def solve_direct(
     starts : int
         Number of initial guesses; the first is the straight line between the
         endpoints plus a small seeded random sine bump (``perturbation`` × scale),
-        the others larger random two-harmonic bumps.  The best converged local
-        minimum is returned; ``info["start_costs"]`` lists all.
+        the others larger random two-harmonic bumps.  With two or more starts (and
+        no guess) one more start follows, last: start 0's mirror image (its bump
+        reversed).  The best converged local minimum is returned;
+        ``info["start_costs"]`` lists all.
     seed : int
         Seed of the random guesses.
     bounds : mapping
@@ -1010,7 +1019,9 @@ def solve_direct(
     build_time = time.perf_counter() - t_build
     with tr.lock:
         tr.set_endpoints(x0, xT)
-        attempts = _run_starts(tr, starts, guess, seed, perturbation, progress)
+        # A multistart also tries start 0's mirror image (see _run_starts): the dynamic vertical disc near a
+        # sideways shift has two mirror-image branches, and 8 random starts missed the cheaper one.
+        attempts = _run_starts(tr, starts, guess, seed, perturbation, progress, mirror=starts >= 2)
         return _collect(tr, attempts, problem, start, end, details, starts, build_time, raise_on_failure,
                         intervals, degree, verify_tol)
 
@@ -1074,21 +1085,20 @@ def _run_starts(tr, starts: int, guess, seed: int, perturbation: float, progress
     user guess) one more start follows: start 0's mirror image, the same small
     bump with its sign reversed.
     """
-    attempts = []
     guesses = list(guess) if isinstance(guess, list) else ([] if guess is None else [guess])
-    for i in range(max(starts, len(guesses))):
-        if i < len(guesses):
-            v0 = tr.guess_from(guesses[i])
-        else:
-            v0 = _start_guess(tr, seed, i, perturbation)
-        attempts.append(tr.solve(v0))
-        if progress is not None:
-            res, st, _ = attempts[-1]
-            progress(i, starts, float(res["f"]) if st.get("success", False) else None, st.get("return_status", ""))
+    n = max(starts, len(guesses))
+    v0s = [tr.guess_from(guesses[i]) if i < len(guesses) else _start_guess(tr, seed, i, perturbation)
+           for i in range(n)]
     if mirror and not guesses and starts >= 1:
         # Start 0 is the straight path nudged one way; where the ends are nearly symmetric, the
         # nudge picks one of two mirror-image branches, and the other may be the cheaper one.
-        attempts.append(tr.solve(_start_guess(tr, seed, 0, perturbation, sign=-1.0)))
+        v0s.append(_start_guess(tr, seed, 0, perturbation, sign=-1.0))
+    attempts = []
+    for i, v0 in enumerate(v0s):
+        attempts.append(tr.solve(v0))
+        if progress is not None:
+            res, st, _ = attempts[-1]
+            progress(i, len(v0s), float(res["f"]) if st.get("success", False) else None, st.get("return_status", ""))
     return attempts
 
 
@@ -1101,12 +1111,14 @@ def _start_guess(tr, seed: int, i: int, perturbation: float, sign: float = 1.0):
 
 def collocation_starts(problem, T, start, end, *, parameters=None, intervals: int = 3, tol: float = 1e-2,
                        starts: int = 1, seed: int = 0, guess=None, degree: int = 3, max_iter: int = 3000,
-                       chart: bool = False, mirror: bool = False) -> list:
+                       chart: bool = False, mirror: bool = False, details: bool = False) -> list:
     """One lightweight Solution per start of a collocation multistart (None where IPOPT failed).
 
     The seeding stage of the indirect solver uses this: it wants every start's
     local minimum, not only the distinct ones.  The Solutions carry states,
-    ``sol`` and ``attempt_cost`` (the NLP's cost) only; they are not verified.
+    ``sol`` and ``attempt_cost`` (the NLP's cost) only; they are not verified.  With
+    ``details`` they also carry the controls and the costate estimates (still unverified):
+    a Newton seed from them needs no multipliers recovered by differentiation.
     With ``chart=True`` (see :func:`solve_direct`) ``info["chart_slack"]`` is the
     smallest abs(det Ψ) along the motion in units of the margin (≈ 1: pressed against it),
     and ``info["chart_crossed"]`` says whether the polynomial crosses an edge between the
@@ -1123,7 +1135,7 @@ def collocation_starts(problem, T, start, end, *, parameters=None, intervals: in
             if not st.get("success", False):
                 out.append(None)
                 continue
-            sol = tr.package(res, st, el, {}, start, end, None, details=False)
+            sol = tr.package(res, st, el, {}, start, end, None, details=details, verify=False)
             sol.attempt_cost = float(res["f"])
             sol.info["chart_slack"] = tr.chart_slack(np.array(res["x"]).ravel())
             sol.info["chart_crossed"] = tr.chart_crossed(sol)
@@ -1132,7 +1144,8 @@ def collocation_starts(problem, T, start, end, *, parameters=None, intervals: in
 
 
 def collocation_edge_probes(problem, T, start, end, *, parameters=None, intervals: int = 3, tol: float = 1e-2,
-                            reach: float = np.pi, limit: int = 4, degree: int = 3, max_iter: int = 3000) -> list:
+                            reach: float = np.pi, limit: int = 4, degree: int = 3, max_iter: int = 3000,
+                            details: bool = False) -> list:
     """Collocations (``chart=True``) started from paths that visit the chart's edge: [(where, Solution or None)].
 
     From the midpoint of the end states, each coordinate is moved alone, both ways and by at most
@@ -1143,6 +1156,7 @@ def collocation_edge_probes(problem, T, start, end, *, parameters=None, interval
     path start → point (at T/2) → end, and its minimum is returned as by
     :func:`collocation_starts`.  An edge that the midpoint is already beyond, or that no single
     coordinate reaches, gives no probe; a problem without chart edges gives none at all.
+    ``details`` as for :func:`collocation_starts`.
     """
     prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, None, None, None)
     # The seeding's own transcription (cached): it knows the chart's edges, if there are any.
@@ -1163,7 +1177,7 @@ def collocation_edge_probes(problem, T, start, end, *, parameters=None, interval
             if not st.get("success", False):
                 out.append((where, None))
                 continue
-            sol = tr.package(res, st, el, {}, start, end, None, details=False)
+            sol = tr.package(res, st, el, {}, start, end, None, details=details, verify=False)
             sol.attempt_cost = float(res["f"])
             sol.info["chart_slack"] = tr.chart_slack(np.array(res["x"]).ravel())
             sol.info["chart_crossed"] = tr.chart_crossed(sol)

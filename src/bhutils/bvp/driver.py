@@ -7,7 +7,8 @@ After the search of the end point (or of its chart representatives), the default
 2. **reseed**: a 4× finer seeding grid, when the coarse seeds misjudged the extremals' costs
    by more than :data:`RESEED_ERROR` (its seeds refined only below the extremal's cost on
    that grid; clearly cheaper ones that fail flag ``cheaper-seed-unresolved``);
-3. **rescue**: Newton from a fine direct collocation, when every seed failed;
+3. **rescue**: Newton from a direct multistart's minima, refined on finer and finer grids, when
+   every seed failed or a cheaper seed could not be refined (``cheaper-seed-unresolved``);
 4. **cross-check**: a suspect extremal (huge, ill-determined multipliers) against a fine
    direct collocation, restarted from it or refused.
 """
@@ -27,8 +28,8 @@ from .diagnosis import explain, nonholonomic_rank, precheck
 from .model import TwoPoint, compile
 from .options import DEFAULT_STARTS, SolveOptions
 from .scipy_path import solve_scipy
-from .search import Search, flag_cheaper_edge, plan
-from .seeding import collocate
+from .search import UNRESOLVED_MARGIN, Search, flag_cheaper_edge, plan
+from .seeding import collocate, on_boundary
 
 __all__ = ["solve", "SolutionWarning"]
 
@@ -127,7 +128,7 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
                             {"collocation_intervals": finer.collocation_intervals,
                              "seed_error": sol.info["seed_error"], "bar": None if bar is None else bar[1]}, bar)
     if _should_rescue(sol, guess, opts):
-        sol = _rescue_with_direct(tp, sol, opts, memo)
+        sol = _rescue_with_direct(tp, sol, opts)
     if opts.method == "indirect" and verification.suspect(sol):
         sol = _cross_check_with_direct(tp, sol, opts)
     sol.info["time"] = time.perf_counter() - t_begin
@@ -208,45 +209,118 @@ def _should_reseed(sol, guess, opts) -> bool:
             and opts.seeding == "collocation" and sol.info.get("seed_error", 0.0) > RESEED_ERROR)
 
 
+#: The rescue's coarse multistart: its grid (LG3 intervals) and its starts (and start 0's mirror).
+RESCUE_MULTISTART = (16, 12)
+#: The rescue's ladder of direct grids.  Where the necessary conditions are badly scaled, Newton's basin is
+#: narrower than a coarse collocation's error: the chained form with 7 coordinates converges from its
+#: 64-interval minima and from none of the same minima on 32 intervals.
+RESCUE_INTERVALS = (32, 64, 128)
+#: How many distinct direct minima, cheapest first, Newton runs from on each grid of the ladder.
+RESCUE_CANDIDATES = 4
+
+
 def _should_rescue(sol, guess, opts) -> bool:
-    """Every seed of the default search failed: one escalation is left before raising."""
-    return (not sol.converged and guess is None and opts.method == "indirect" and opts.seeding == "collocation"
-            and sol.info.get("seeding", "").startswith("collocation seeds"))
+    """The default search found no extremal, or one that a cheaper seed it could not refine leaves in doubt."""
+    return (guess is None and opts.method == "indirect" and opts.seeding == "collocation"
+            and sol.info.get("seeding", "").startswith("collocation seeds") and not sol.info.get("unreachable")
+            and (not sol.converged or "cheaper-seed-unresolved" in sol.flags))
 
 
-def _rescue_with_direct(tp, sol, opts, memo) -> Solution:
-    """The last escalation: Newton from a fine direct collocation (32 intervals, tight tolerance).
+def _rescue_with_direct(tp, sol, opts) -> Solution:
+    """The last escalation: Newton from direct minima on finer and finer grids.
 
     The coarse seeds are 3-interval collocations; where the necessary conditions are badly
-    scaled (the chained form's multipliers span many orders of magnitude) Newton needs a
-    seed that is already close in the coordinates.  The failure is returned if this fails too.
+    scaled (the chained form's multipliers span many orders of magnitude) Newton needs a seed
+    that is already close in the coordinates and the multipliers.  A coarse direct multistart
+    (:data:`RESCUE_MULTISTART`) gives distinct minima inside the chart (below the extremal
+    ``sol``, if it converged, by :data:`~.search.UNRESOLVED_MARGIN`).  On each grid of
+    :data:`RESCUE_INTERVALS` the candidates are the previous grid's refined there, and the
+    minima of a multistart of the default's starts on that grid (a finer grid has basins of its
+    own); Newton runs from the :data:`RESCUE_CANDIDATES` cheapest distinct ones.  Only the
+    candidates that failed and are clearly cheaper than every extremal verified so far go on to
+    the next grid.  The cheapest verified extremal is returned, flagged
+    ``cheaper-seed-unresolved`` if a candidate clearly cheaper led to none.
+    A minimum that presses against the chart's edge is dropped (a finer grid only comes closer
+    to the edge).  Without a verified extremal ``sol`` is returned, its reason saying what was
+    tried.
     """
     t0 = time.perf_counter()
+    near = replace(opts, max_segments=_near_segments(opts), starts=None)
+    coarse, starts = RESCUE_MULTISTART
+    below = sol.cost * (1 - UNRESOLVED_MARGIN) if sol.converged else np.inf
+    # A flagged extremal is doubted at the end point it reaches (its chart representative, if any).
+    tp = _returned_end(tp, sol) if sol.converged else tp
+    grids, found, failed = [], [], []
     try:
-        ref = verification.direct_cross_check(tp)
+        candidates = _rescue_candidates(tp, [], coarse, starts, opts, below)
+        for N in RESCUE_INTERVALS:
+            refined = [verification.direct_refined(tp, c, intervals=N) for c in candidates]
+            candidates = _rescue_candidates(tp, [r for r in refined if r is not None], N,
+                                            opts.starts or DEFAULT_STARTS, opts, below)
+            grid = {"intervals": N, "direct_costs": [c.attempt_cost for c in candidates], "converged": []}
+            grids.append(grid)
+            failed_here = []
+            for c in candidates:
+                # A fresh memo: attempts are keyed by the seed's label, and each grid's guess is a new seed.
+                attempt = _solve_point(tp, c, near, {})
+                grid["converged"].append(attempt.cost if attempt.converged else None)
+                if attempt.converged:
+                    found.append((c.attempt_cost, attempt))
+                else:
+                    failed.append((c.attempt_cost, attempt))
+                    failed_here.append(c)
+            if found:
+                # Only candidates clearly cheaper than the extremal found go on to the finer grid.
+                below = min(below, min(a.cost for _, a in found) * (1 - UNRESOLVED_MARGIN))
+            candidates = [c for c in failed_here if c.attempt_cost < below]
+            if not candidates:
+                break
     except Exception as exc:  # noqa: BLE001 - the escalation is extra; its failure is recorded, not fatal
-        sol.info["rescue"] = {"error": f"{type(exc).__name__}: {exc}"}
+        grids.append({"error": f"{type(exc).__name__}: {exc}"})
+    record = {"multistart": {"intervals": coarse, "starts": starts}, "grids": grids,
+              "converged": bool(found), "time": time.perf_counter() - t0}
+    second = min((a for _, a in found), key=lambda a: a.cost, default=None)
+    if second is None or (sol.converged and second.cost >= sol.cost * (1 - 1e-9)):
+        tried = [g for g in grids if g.get("direct_costs")]
+        verdict = ("Newton from the fine direct solutions failed" if tried and not found else
+                   "no cheaper extremal" if found else
+                   "no direct minimum inside the chart" + (" below the extremal" if sol.converged else ""))
+        sol.info["rescue"] = {**record, "verdict": verdict}
+        if not sol.converged and tried:
+            # The reason's own next steps include a guess from the direct method: say that it was tried.
+            cheapest = min(min(g["direct_costs"]) for g in tried)
+            sol.reason = (f"{sol.reason} Tried already: Newton from fine direct collocation minima (the cheapest "
+                          f"{cheapest:.10g}, on {', '.join(str(g['intervals']) for g in tried)} intervals) failed "
+                          f"too, so a direct guess will not help: solve it with method='direct', "
+                          f"intervals={2 * RESCUE_INTERVALS[-1]} (verified by re-integration, not by the necessary "
+                          "conditions; refine the grid further if that check fails).")
         return sol
-    if ref is None:
-        sol.info["rescue"] = {"verdict": "the fine direct collocation failed too"}
-        return sol
-    second = _solve_point(tp, ref, replace(opts, max_segments=_near_segments(opts)), memo)
-    record = {"direct_cost": ref.attempt_cost, "converged": second.converged,
-              "time": time.perf_counter() - t0}
-    if not second.converged:
-        sol.info["rescue"] = {**record, "verdict": "Newton from the fine direct solution failed"}
-        # The reason's own next steps include a guess from the direct method: say that it was tried.
-        sol.reason = (f"{sol.reason} Tried already: Newton from a fine direct collocation ({ref.attempt_cost:.10g} "
-                      "on 32 intervals) failed too, so a direct guess will not help: solve it with "
-                      "method='direct', intervals=64 (verified by re-integration, not by the necessary "
-                      "conditions; refine the grid further if that check fails).")
-        return sol
-    # One seed reached it: nothing confirms it is the cheapest extremal.
-    second.flags = sorted(set(second.flags) | {"not-confirmed-minimum"})
+    # Direct minima clearly cheaper than the extremal that led to none: it may not be the minimum.
+    unresolved = sorted(c for c, _ in failed if c < second.cost * (1 - UNRESOLVED_MARGIN))
+    flags = {"not-confirmed-minimum"} | ({"cheaper-seed-unresolved"} if unresolved else set())
+    second.flags = sorted(set(second.flags) | flags)
     flag_cheaper_edge(second, sol)
-    second.info["rescue"] = {**record, "verdict": "seeded from a fine direct collocation after every seed failed",
-                             "failed_seeds": sol.info.get("attempts")}
+    if sol.converged:
+        second.representative = sol.representative
+    second.info["rescue"] = {**record, "verdict": ("seeded from a fine direct collocation after every seed failed"
+                                                   if not sol.converged else
+                                                   f"a cheaper extremal than {sol.cost:.10g}, seeded from a fine "
+                                                   "direct collocation"),
+                             "unresolved_direct_costs": unresolved, "failed_seeds": sol.info.get("attempts")}
     return second
+
+
+def _rescue_candidates(tp, refined, intervals, starts, opts, below) -> list:
+    """The rescue's candidates on one grid: the ``refined`` minima of the grid before and the minima of a
+    multistart on this grid, distinct, inside the chart and below ``below``, the cheapest
+    :data:`RESCUE_CANDIDATES` of them (cheapest first)."""
+    fresh = verification.direct_minima(tp, intervals=intervals, starts=starts, seed=opts.seed)
+    out = []
+    for d in sorted(refined + fresh, key=lambda d: d.attempt_cost):
+        if d.attempt_cost < below and not on_boundary(d) and \
+                not any(abs(d.attempt_cost - o.attempt_cost) <= 1e-7 * (1 + abs(o.attempt_cost)) for o in out):
+            out.append(d)
+    return out[:RESCUE_CANDIDATES]
 
 
 def _near_segments(opts) -> int:
@@ -309,16 +383,20 @@ def _solve_point(tp, guess, opts, memo=None, bar=None) -> Solution:
     if opts.method == "solve_bvp":
         return solve_scipy(tp, guess, opts)
     seeds, note = plan(tp, guess, opts)
+    unreachable = False
     search = Search(tp, opts, memo, bar=bar[1] if bar is not None and bar[0] == dict(tp.end) else None)
     r = nonholonomic_rank(tp)
     if r is not None and r < tp.system.basis.n and guess is None and opts.seeding == "collocation" and \
             not any(s.kind == "collocation" for s, _ in seeds):
         # A leaf the collocation could not reach from any start: the end point is off the start's leaf.
         search.give_up(seeds[0][0], "no collocation start reached the end point, which lies off the start's leaf")
+        unreachable = True
     else:
         search.refine_all(seeds)
     sol = search.result()
     sol.info["seeding"] = note
+    if unreachable:
+        sol.info["unreachable"] = True  # no rescue either: a direct multistart cannot reach the end point
     if not sol.converged:
         sol.reason = explain(tp, search)
     else:

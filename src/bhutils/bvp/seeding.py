@@ -23,11 +23,15 @@ Seeds come, in a fixed order, from
   array on an even grid, a (t, x) pair, or a dict {state: values}; it may hold
   every state or only some (e.g. only the coordinates).
 
-In every case the states a seed lacks are recovered layer by layer by
-pointwise least squares on the equations themselves (:func:`recover`): a
-state whose equation involves unknown states fixes them from its
-finite-difference derivative (q̇ = Φu gives u; u̇ = a gives a; eq. 9 or 13
-gives the multipliers μ).
+A direct solution (a collocation seed, or a user's guess from ``method="direct"``)
+also gives its controls and its costate estimates: for Theorem 1 the states u^I
+and the multipliers μ_σ, for Theorem 2 the μ_σ (:func:`solution_rows`).  In every
+case the states a seed still lacks are recovered layer by layer by pointwise
+least squares on the equations themselves (:func:`recover`): a state whose
+equation involves unknown states fixes them from its finite-difference
+derivative (q̇ = Φu gives u; u̇ = a gives a; eq. 9 or 13 gives the multipliers μ).
+Recovered multipliers are the noisier (each layer differentiates once more):
+that is why the estimates are used where they exist.
 
 Seed i depends only on ``seed`` and i, never on how many seeds are drawn, so
 the seeds of ``starts=k`` are the first k of those of ``starts=k+1``.
@@ -201,6 +205,46 @@ def _rows_by_name(states, names) -> dict:
     return out
 
 
+#: The formulations whose states a direct solution estimates besides q: Theorem 1's u^I and μ_σ, Theorem 2's μ_σ
+#: (module docstring of :mod:`bhutils.direct`).  Other forms name other things alike (the multiplier form's μ are
+#: the constraints' Lagrange multipliers; the minimum principle's p are not the direct method's p).
+ESTIMATED = {"kinematic-boltzmann-hamel": ("multipliers", "controls"), "dynamic-boltzmann-hamel": ("multipliers",)}
+
+
+def estimated_states(system) -> set:
+    """Names of the states of ``system`` that a direct solution's controls and costates estimate (see
+    :data:`ESTIMATED`)."""
+    what = ESTIMATED.get(getattr(system, "formulation", None), ())
+    out = {symbol_name(m) for m in system.multipliers} if "multipliers" in what else set()
+    if "controls" in what and system.basis is not None:
+        out |= {symbol_name(u) for u in system.basis.u} & {symbol_name(s) for s in system.states}
+    return out
+
+
+def solution_rows(sol, estimated: set, t) -> tuple[np.ndarray, list]:
+    """The rows of a Solution at the times ``t``: its states, then those of its controls and costate estimates
+    named in ``estimated`` (:func:`estimated_states`; only a direct solution's); (rows, their names).
+
+    A direct solution's estimates are far better than multipliers recovered by differentiating its
+    coordinates (:func:`recover`): recovered layer by layer, the chained form's μ₅ came out 10⁵ times
+    too large from a 64-interval minimum, and Newton failed from it.  On the 3-interval seeds of
+    random end points Newton converged from 19 of 20 with the estimates against 15 of 20 recovered
+    (the car), 9 against 4 (the plate–ball), 10 against 7 (the chained form with 5 coordinates).
+    """
+    tg = np.asarray(sol.t, float)
+    X = np.asarray(sol.sol(t)) if sol.sol is not None else resample(tg, sol.x, t)
+    got = [symbol_name(s) for s in sol.states]
+    if sol.info.get("method") != "direct":
+        return X, got
+    extra = [(symbol_name(k), np.asarray(v, float)) for d in (sol.controls, sol.costates) for k, v in d.items()]
+    extra = [(k, v) for k, v in extra
+             if k in estimated and k not in got and v.shape == tg.shape and np.all(np.isfinite(v))]
+    if extra:
+        X = np.vstack([X] + [resample(tg, v[None], t) for _, v in extra])
+        got = got + [k for k, _ in extra]
+    return X, got
+
+
 def from_guess(tp, guess, grid: int = 257) -> Seed:
     """A seed from a user's guess (see the module docstring for the accepted forms).
 
@@ -218,8 +262,7 @@ def from_guess(tp, guess, grid: int = 257) -> Seed:
         if not np.all(np.isfinite(guess.x)):
             raise BHError("the guess Solution contains non-finite states; pass a finite guess")
         tq = t * (tg[-1] / tp.T)
-        Xg = np.asarray(guess.sol(np.clip(tq, 0.0, tg[-1]))) if guess.sol is not None else resample(tg, guess.x, tq)
-        gnames = [symbol_name(s) for s in guess.states]
+        Xg, gnames = solution_rows(guess, estimated_states(system), np.clip(tq, 0.0, tg[-1]))
         return _seed_from_rows(tp, t, Xg, gnames, "the guess Solution")
     if isinstance(guess, Mapping):
         rows, gnames = [], []
@@ -311,7 +354,8 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
     except (BHError, TypeError, ValueError) as exc:
         return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
     try:
-        starts = collocate(tp, prob=prob, intervals=intervals, tol=tol, starts=count, seed=seed, mirror=True)
+        starts = collocate(tp, prob=prob, intervals=intervals, tol=tol, starts=count, seed=seed, mirror=True,
+                           details=True)
     except (BHError, TypeError, ValueError) as exc:
         return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
     labels = [(i, f"collocation {i}") for i in range(count)] + [(MIRROR_INDEX, "collocation 0, mirrored")]
@@ -338,7 +382,7 @@ def _collocation_seed(tp, prob, dsol, i: int, label: str, *, intervals: int, tol
         # before random continuation, and is solved to the cross-check's tolerance.
         N = 4 * intervals if n_intervals is None else n_intervals
         tol_N = min(tol, 1e-8) if n_intervals is None else 1e-10
-        fine = collocate(tp, prob=prob, intervals=N, tol=tol_N, seed=seed, guess=dsol)[0]
+        fine = collocate(tp, prob=prob, intervals=N, tol=tol_N, seed=seed, guess=dsol, details=True)[0]
         if fine is None:
             return None
         how = "4× finer" if n_intervals is None else f"{N} intervals"
@@ -376,7 +420,7 @@ def edge_probe_seeds(tp, *, intervals: int, tol: float, seed: int) -> list:
         start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
         probes = direct.collocation_edge_probes(prob, tp.T, start, end, parameters=tp.cp.parameters,
                                                 intervals=intervals, tol=tol, reach=max(np.pi, 2.0 * tp.scale),
-                                                limit=EDGE_PROBES)
+                                                limit=EDGE_PROBES, details=True)
     except (BHError, TypeError, ValueError):
         return []
     seeds = []
@@ -404,11 +448,12 @@ def on_boundary(dsol) -> bool:
 
 
 def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0, guess=None, prob=None,
-              mirror: bool = False) -> list:
+              mirror: bool = False, details: bool = False) -> list:
     """LG3 collocations of the original problem behind ``tp`` (``bhutils.direct.collocation_starts``).
 
     One lightweight Solution per start (and, with ``mirror``, one more from start 0's mirror
-    image), None where IPOPT failed.  The one way the indirect
+    image), None where IPOPT failed; with ``details`` they carry the controls and costate
+    estimates too (:func:`bhutils.direct.collocation_starts`).  The one way the indirect
     solver calls the direct method: seeds, the representatives' coarse costs and the
     cross-check of suspect extremals.  The motion is kept where det Ψ has the start's sign
     (``chart=True`` of :func:`bhutils.direct.solve_direct`): the necessary conditions hold
@@ -419,7 +464,8 @@ def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0,
     prob = prob if prob is not None else direct.direct_problem(tp.system)
     start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
     return direct.collocation_starts(prob, tp.T, start, end, parameters=tp.cp.parameters, intervals=intervals,
-                                     tol=tol, starts=starts, seed=seed, guess=guess, chart=True, mirror=mirror)
+                                     tol=tol, starts=starts, seed=seed, guess=guess, chart=True, mirror=mirror,
+                                     details=details)
 
 
 def _direct_endpoints(tp, prob, values: dict) -> dict:
@@ -440,10 +486,11 @@ def _direct_endpoints(tp, prob, values: dict) -> dict:
 
 
 def _seed_states(tp, dsol, grid):
-    """Every state on ``grid`` from a collocation solution: its states, the rest recovered (one light step)."""
-    idx = {s: i for i, s in enumerate(tp.system.states)}
-    Xd = np.asarray(dsol.sol(grid))
-    rows = {idx[sym]: Xd[k] for k, sym in enumerate(dsol.states) if sym in idx}
+    """Every state on ``grid`` from a collocation solution: its states, controls and costate estimates
+    (:func:`solution_rows`), the rest recovered (one light step)."""
+    idx = {symbol_name(s): i for i, s in enumerate(tp.system.states)}
+    Xd, got = solution_rows(dsol, estimated_states(tp.system), grid)
+    rows = {idx[name]: Xd[k] for k, name in enumerate(got) if name in idx}
     if not rows:
         return None
     X = recover(tp.cp, grid, rows, iterations=1, reg=1e-4)

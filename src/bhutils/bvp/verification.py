@@ -271,3 +271,29 @@ def direct_cross_check(tp, intervals: int = 32, tol: float = 1e-10):
 
     sols = collocate(tp, intervals=intervals, tol=tol)
     return sols[0] if sols and sols[0] is not None else None
+
+
+def direct_minima(tp, intervals: int, starts: int, seed: int = 0, tol: float = 1e-10) -> list:
+    """The distinct local minima of a fine direct multistart (``starts`` starts and start 0's mirror
+    image), cheapest first, as Solutions with controls and costate estimates (unverified); a collocation whose polynomial crosses the
+    chart's edge between its points (``info["chart_crossed"]``) is no motion of the chart and is left out."""
+    from .seeding import collocate
+
+    found = [d for d in collocate(tp, intervals=intervals, tol=tol, starts=starts, seed=seed, mirror=True,
+                                  details=True)
+             if d is not None and np.isfinite(d.attempt_cost) and not d.info.get("chart_crossed")]
+    out = []
+    for d in sorted(found, key=lambda d: d.attempt_cost):
+        if not any(abs(d.attempt_cost - o.attempt_cost) <= 1e-7 * (1 + abs(o.attempt_cost)) for o in out):
+            out.append(d)
+    return out
+
+
+def direct_refined(tp, guess, intervals: int, tol: float = 1e-10):
+    """The collocation on ``intervals`` intervals started from ``guess`` (a lightweight Solution of a
+    coarser grid); None if it failed or its polynomial crosses the chart's edge between its points."""
+    from .seeding import collocate
+
+    sols = collocate(tp, intervals=intervals, tol=tol, guess=guess, details=True)
+    d = sols[0] if sols else None
+    return None if d is None or not np.isfinite(d.attempt_cost) or d.info.get("chart_crossed") else d
