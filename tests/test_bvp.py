@@ -934,6 +934,21 @@ def test_when_newton_fails_even_from_the_fine_direct_collocation_the_error_says_
     assert direct.cost == pytest.approx(min(sol.info["rescue"]["grids"][0]["direct_costs"]), rel=1e-4)
 
 
+def test_a_solution_that_replaces_another_keeps_the_records_of_the_earlier_stages():
+    """The widening's record stayed with the Solution it replaced when the reseeding then found a cheaper
+    extremal (a dynamic sleigh's draw): the returned Solution must say every stage that ran."""
+    from types import SimpleNamespace
+
+    from bhutils.bvp.driver import _carry_records
+
+    widened = SimpleNamespace(info={"widened": {"starts": 6}, "seeds": 7})
+    reseeded = SimpleNamespace(info={"reseeded": {"collocation_intervals": 12}})
+    _carry_records(reseeded, widened)
+    assert reseeded.info == {"reseeded": {"collocation_intervals": 12}, "widened": {"starts": 6}}
+    _carry_records(reseeded, SimpleNamespace(info={"reseeded": {"stale": True}}))
+    assert reseeded.info["reseeded"] == {"collocation_intervals": 12}  # its own record is never replaced
+
+
 def test_when_every_seed_fails_newton_is_seeded_from_a_fine_direct_collocation(heis, monkeypatch):
     """Every seed and every fallback useless: before raising, the default seeds Newton from a fine direct
     collocation of its own, reaches the minimum, and says how it was found and that no second seed

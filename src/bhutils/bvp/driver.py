@@ -162,12 +162,24 @@ def _search_again(tp, guess, sol, opts, memo, name: str, record: dict, bar=None)
     if second.converged and second.cost < sol.cost * (1 - 1e-9):
         sol, first = second, sol
         flag_cheaper_edge(sol, first)
+        _carry_records(sol, first)
     elif second.info.get("unresolved_below_bar"):
         # The finer seeding saw clearly cheaper collocation minima that led to no extremal.
         record["unresolved_below_bar"] = second.info["unresolved_below_bar"]
         sol.flags = sorted(set(sol.flags) | {"cheaper-seed-unresolved"})
     sol.info[name] = record
     return sol
+
+
+#: The records of the second searches (``info`` keys), which a Solution that replaces another keeps.
+_STAGES = ("widened", "reseeded", "rescue", "direct_check")
+
+
+def _carry_records(new, old) -> None:
+    """``new`` replaces ``old``: it keeps the records of the stages that ran before it (and made ``old``)."""
+    for key in _STAGES:
+        if key in old.info and key not in new.info:
+            new.info[key] = old.info[key]
 
 
 def _returned_end(tp, sol):
@@ -300,6 +312,7 @@ def _rescue_with_direct(tp, sol, opts) -> Solution:
     flags = {"not-confirmed-minimum"} | ({"cheaper-seed-unresolved"} if unresolved else set())
     second.flags = sorted(set(second.flags) | flags)
     flag_cheaper_edge(second, sol)
+    _carry_records(second, sol)
     if sol.converged:
         second.representative = sol.representative
     second.info["rescue"] = {**record, "verdict": ("seeded from a fine direct collocation after every seed failed"
@@ -359,6 +372,7 @@ def _cross_check_with_direct(tp, sol, opts) -> Solution:
         second.info["direct_check"] = {**record, "verdict": "restarted from the direct solution",
                                        "cost_after": second.cost}
         flag_cheaper_edge(second, sol)
+        _carry_records(second, sol)
         return second
     rel = (sol.cost - ref.attempt_cost) / (1.0 + abs(ref.attempt_cost))
     after = f"; Newton restarted from it reached {second.attempt_cost:.10g}" if np.isfinite(second.attempt_cost) else ""

@@ -24,8 +24,8 @@ Seeds come, in a fixed order, from
   every state or only some (e.g. only the coordinates).
 
 A direct solution (a collocation seed, or a user's guess from ``method="direct"``)
-also gives its controls and its costate estimates: for Theorem 1 the states u^I
-and the multipliers μ_σ, for Theorem 2 the μ_σ (:func:`solution_rows`).  In every
+of a Theorem 1 problem also gives its controls and its costate estimates: the
+states u^I and the multipliers μ_σ (:func:`solution_rows`, :data:`ESTIMATED`).  In every
 case the states a seed still lacks are recovered layer by layer by pointwise
 least squares on the equations themselves (:func:`recover`): a state whose
 equation involves unknown states fixes them from its finite-difference
@@ -205,10 +205,13 @@ def _rows_by_name(states, names) -> dict:
     return out
 
 
-#: The formulations whose states a direct solution estimates besides q: Theorem 1's u^I and μ_σ, Theorem 2's μ_σ
-#: (module docstring of :mod:`bhutils.direct`).  Other forms name other things alike (the multiplier form's μ are
-#: the constraints' Lagrange multipliers; the minimum principle's p are not the direct method's p).
-ESTIMATED = {"kinematic-boltzmann-hamel": ("multipliers", "controls"), "dynamic-boltzmann-hamel": ("multipliers",)}
+#: The formulations whose states a direct solution estimates besides q: Theorem 1's u^I and μ_σ (module
+#: docstring of :mod:`bhutils.direct`), which with q are all its states.  Other forms name other things alike
+#: (the multiplier form's μ are the constraints' Lagrange multipliers; the minimum principle's p are not the
+#: direct method's p).  Theorem 2's μ_σ are estimated too, but its a and ȷ are not: a seed that mixes the
+#: estimated μ with a and ȷ recovered by differentiation sent Newton from a dynamic sleigh's coarse minimum
+#: (204.9) to an extremal of 1511, where the recovered μ reach the minimum 204.10.
+ESTIMATED = {"kinematic-boltzmann-hamel": ("multipliers", "controls")}
 
 
 def estimated_states(system) -> set:
