@@ -253,8 +253,9 @@ def _rescue_with_direct(tp, sol, opts) -> Solution:
     the next grid.  The cheapest verified extremal is returned, flagged
     ``cheaper-seed-unresolved`` if a candidate clearly cheaper led to none.
     A minimum that presses against the chart's edge is dropped (a finer grid only comes closer
-    to the edge).  Without a verified extremal ``sol`` is returned, its reason saying what was
-    tried.
+    to the edge); if every one does, Newton runs once from the 32-interval collocation of the
+    default start, as the rescue did before it had the ladder.  Without a verified extremal
+    ``sol`` is returned, its reason saying what was tried.
     """
     t0 = time.perf_counter()
     near = replace(opts, max_segments=_near_segments(opts), starts=None)
@@ -287,6 +288,16 @@ def _rescue_with_direct(tp, sol, opts) -> Solution:
             candidates = [c for c in failed_here if c.attempt_cost < below]
             if not candidates:
                 break
+        if not sol.converged and not any(g.get("direct_costs") for g in grids):
+            # No direct minimum inside the chart: one Newton run from the 32-interval collocation of the default
+            # start, wherever it lies (falling-disc draw 7 of the sweep: an interior extremal at twice the edge's
+            # infimum, returned flagged "cheaper-at-singularity", rather than a failure).
+            ref = verification.direct_cross_check(tp)
+            if ref is not None:
+                attempt = _solve_point(tp, ref, near, {})
+                grids.append({"intervals": 32, "direct_costs": [ref.attempt_cost], "at_edge": on_boundary(ref),
+                              "converged": [attempt.cost if attempt.converged else None]})
+                (found if attempt.converged else failed).append((ref.attempt_cost, attempt))
     except Exception as exc:  # noqa: BLE001 - the escalation is extra; its failure is recorded, not fatal
         grids.append({"error": f"{type(exc).__name__}: {exc}"})
     record = {"multistart": {"intervals": coarse, "starts": starts}, "grids": grids,
