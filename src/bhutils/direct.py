@@ -1087,18 +1087,21 @@ def _run_starts(tr, starts: int, guess, seed: int, perturbation: float, progress
     """
     guesses = list(guess) if isinstance(guess, list) else ([] if guess is None else [guess])
     n = max(starts, len(guesses))
-    v0s = [tr.guess_from(guesses[i]) if i < len(guesses) else _start_guess(tr, seed, i, perturbation)
-           for i in range(n)]
-    if mirror and not guesses and starts >= 1:
-        # Start 0 is the straight path nudged one way; where the ends are nearly symmetric, the
-        # nudge picks one of two mirror-image branches, and the other may be the cheaper one.
-        v0s.append(_start_guess(tr, seed, 0, perturbation, sign=-1.0))
+    # Start 0 is the straight path nudged one way; where the ends are nearly symmetric, the
+    # nudge picks one of two mirror-image branches, and the other may be the cheaper one.
+    with_mirror = bool(mirror and not guesses and starts >= 1)
+    total = n + with_mirror
     attempts = []
-    for i, v0 in enumerate(v0s):
+    for i in range(total):
+        # Each guess is made just before its start (500 starts must not wait for 500 guesses).
+        if i == n:
+            v0 = _start_guess(tr, seed, 0, perturbation, sign=-1.0)
+        else:
+            v0 = tr.guess_from(guesses[i]) if i < len(guesses) else _start_guess(tr, seed, i, perturbation)
         attempts.append(tr.solve(v0))
         if progress is not None:
             res, st, _ = attempts[-1]
-            progress(i, len(v0s), float(res["f"]) if st.get("success", False) else None, st.get("return_status", ""))
+            progress(i, total, float(res["f"]) if st.get("success", False) else None, st.get("return_status", ""))
     return attempts
 
 
