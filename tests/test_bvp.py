@@ -818,8 +818,9 @@ def test_a_suspect_extremal_is_refused_when_newton_cannot_reach_the_direct_cost(
 @pytest.mark.parametrize("n", [10, 12])
 def test_the_chained_form_with_10_and_12_coordinates_is_solved_by_default(n):
     """n = 10 and 12 at the constant-control end point, to 1e-9 of the exact minimum ½(v₁² + v₂²) (issue 16's
-    accuracy; the chained form's abnormal directions leave extremals 1e-10 apart in cost: n = 12 gives
-    0.64525000006 from start 0's mirror image, the rescue's seed gave 0.6452500000004).  The random seeds
+    accuracy; the chained form's abnormal directions leave extremals 1e-10 apart in cost: n = 12 gave
+    0.64525000006 from start 0's mirror image; since the seeds carry the direct multiplier estimates they
+    all fail there, and the rescue's ladder reaches it to 3e-16, in about 30 s).  The random seeds
     fail; the mirror seed, or the rescue stage's Newton from a fine direct collocation, with its first
     mesh chosen from the guess's sensitivity, reaches it (n = 12 took about 60 s before, and both raised
     before the rescue stage existed).  Where the extremal was suspect, the direct cross-check agreed or
