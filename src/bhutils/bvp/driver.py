@@ -339,12 +339,9 @@ def _rescue_candidates(tp, refined, intervals, starts, opts, below) -> list:
     multistart on this grid, distinct, inside the chart and below ``below``, the cheapest
     :data:`RESCUE_CANDIDATES` of them (cheapest first)."""
     fresh = verification.direct_minima(tp, intervals=intervals, starts=starts, seed=opts.seed)
-    out = []
-    for d in sorted(refined + fresh, key=lambda d: d.attempt_cost):
-        if d.attempt_cost < below and not on_boundary(d) and \
-                not any(abs(d.attempt_cost - o.attempt_cost) <= 1e-7 * (1 + abs(o.attempt_cost)) for o in out):
-            out.append(d)
-    return out[:RESCUE_CANDIDATES]
+    inside = sorted((d for d in refined + fresh if d.attempt_cost < below and not on_boundary(d)),
+                    key=lambda d: d.attempt_cost)
+    return verification.distinct_by_cost(inside, lambda d: d.attempt_cost)[:RESCUE_CANDIDATES]
 
 
 def _near_segments(opts) -> int:
@@ -408,19 +405,18 @@ def _solve_point(tp, guess, opts, memo=None, bar=None) -> Solution:
     if opts.method == "solve_bvp":
         return solve_scipy(tp, guess, opts)
     seeds, note = plan(tp, guess, opts)
-    unreachable = False
     search = Search(tp, opts, memo, bar=bar[1] if bar is not None and bar[0] == dict(tp.end) else None)
     r = nonholonomic_rank(tp)
-    if r is not None and r < tp.system.basis.n and guess is None and opts.seeding == "collocation" and \
-            not any(s.kind == "collocation" for s, _ in seeds):
-        # A leaf the collocation could not reach from any start: the end point is off the start's leaf.
+    # A leaf the collocation could not reach from any start: the end point is off the start's leaf.
+    off_leaf = r is not None and r < tp.system.basis.n and guess is None and opts.seeding == "collocation" and \
+        not any(s.kind == "collocation" for s, _ in seeds)
+    if off_leaf:
         search.give_up(seeds[0][0], "no collocation start reached the end point, which lies off the start's leaf")
-        unreachable = True
     else:
         search.refine_all(seeds)
     sol = search.result()
     sol.info["seeding"] = note
-    if unreachable:
+    if off_leaf:
         sol.info["unreachable"] = True  # no rescue either: a direct multistart cannot reach the end point
     if not sol.converged:
         sol.reason = explain(tp, search)

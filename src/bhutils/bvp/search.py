@@ -55,6 +55,7 @@ from . import seeding
 from .globalise import Attempt, refine
 from .options import DEFAULT_STARTS
 from .result import build_solution, trajectory
+from .verification import distinct_by_cost
 
 __all__ = ["Search", "plan", "flag_cheaper_edge"]
 
@@ -528,10 +529,7 @@ class Search:
                     if a.source.kind == "collocation" and a.source.cost is not None and not a.edge]
             if gaps:
                 best.info["seed_error"] = float(np.median(gaps))
-        distinct = []
-        for a in sorted(good, key=lambda a: a.cost):
-            if not any(abs(a.cost - d.cost) <= 1e-7 * (1 + abs(d.cost)) for d in distinct):
-                distinct.append(a)
+        distinct = distinct_by_cost(sorted(good, key=lambda a: a.cost), lambda a: a.cost)
         chosen = self.attempts[best_i] if best_i is not None else None
         best.extremals = [{"cost": a.cost, "seed": a.seed.label, "verified": a is chosen,
                            "solution": best if a is chosen else self._solution(a, verify=False)} for a in distinct]

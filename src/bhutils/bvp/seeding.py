@@ -423,7 +423,7 @@ def edge_probe_seeds(tp, *, intervals: int, tol: float, seed: int) -> list:
         start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
         probes = direct.collocation_edge_probes(prob, tp.T, start, end, parameters=tp.cp.parameters,
                                                 intervals=intervals, tol=tol, reach=max(np.pi, 2.0 * tp.scale),
-                                                limit=EDGE_PROBES, details=True)
+                                                limit=EDGE_PROBES, details=bool(estimated_states(tp.system)))
     except (BHError, TypeError, ValueError):
         return []
     seeds = []
@@ -456,7 +456,8 @@ def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0,
 
     One lightweight Solution per start (and, with ``mirror``, one more from start 0's mirror
     image), None where IPOPT failed; with ``details`` they carry the controls and costate
-    estimates too (:func:`bhutils.direct.collocation_starts`).  The one way the indirect
+    estimates too (:func:`bhutils.direct.collocation_starts`), where a seed would use them
+    (:func:`estimated_states`; elsewhere they are not computed).  The one way the indirect
     solver calls the direct method: seeds, the representatives' coarse costs and the
     cross-check of suspect extremals.  The motion is kept where det Ψ has the start's sign
     (``chart=True`` of :func:`bhutils.direct.solve_direct`): the necessary conditions hold
@@ -468,7 +469,7 @@ def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0,
     start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
     return direct.collocation_starts(prob, tp.T, start, end, parameters=tp.cp.parameters, intervals=intervals,
                                      tol=tol, starts=starts, seed=seed, guess=guess, chart=True, mirror=mirror,
-                                     details=details)
+                                     details=details and bool(estimated_states(tp.system)))
 
 
 def _direct_endpoints(tp, prob, values: dict) -> dict:

@@ -282,10 +282,16 @@ def direct_minima(tp, intervals: int, starts: int, seed: int = 0, tol: float = 1
     found = [d for d in collocate(tp, intervals=intervals, tol=tol, starts=starts, seed=seed, mirror=True,
                                   details=True)
              if d is not None and np.isfinite(d.attempt_cost) and not d.info.get("chart_crossed")]
+    return distinct_by_cost(sorted(found, key=lambda d: d.attempt_cost), lambda d: d.attempt_cost)
+
+
+def distinct_by_cost(items, cost) -> list:
+    """The items of a list sorted by cost whose costs differ from every earlier one kept by more than
+    1e-7 (relative, with 1 added): one per extremal or local minimum."""
     out = []
-    for d in sorted(found, key=lambda d: d.attempt_cost):
-        if not any(abs(d.attempt_cost - o.attempt_cost) <= 1e-7 * (1 + abs(o.attempt_cost)) for o in out):
-            out.append(d)
+    for it in items:
+        if not any(abs(cost(it) - cost(o)) <= 1e-7 * (1 + abs(cost(o))) for o in out):
+            out.append(it)
     return out
 
 
