@@ -228,6 +228,18 @@ def test_bad_T(heis, T, why):
         solve(cp, T, ex.start, ex.end)
 
 
+@pytest.mark.parametrize("kw, why", [({"seed": -1}, "seed must be ≥ 0"), ({"seed": 1.5}, "seed must be an integer"),
+                                     ({"seed": True}, "seed must be an integer"),
+                                     ({"progress": 5}, "progress must be True, False, None or a callable")])
+def test_bad_seed_and_progress_are_named(heis, kw, why):
+    """A fractional seed was truncated silently and a negative one failed inside numpy; both are refused by name,
+    for either method."""
+    ex, cp = heis
+    for method in ("indirect", "direct"):
+        with pytest.raises(BHError, match=why):
+            solve(cp, 1.0, ex.start, ex.end, method=method, **kw)
+
+
 def test_bad_boundary_values(heis):
     ex, cp = heis
     x, y, z = ex.basis.q

@@ -16,7 +16,7 @@ from scipy.integrate import solve_ivp
 
 pytest.importorskip("casadi")
 
-from bhutils import ConvergenceError, CostError, SymbolError, examples, kinematic_optimal_control  # noqa: E402
+from bhutils import BHError, ConvergenceError, CostError, SymbolError, examples, kinematic_optimal_control  # noqa: E402
 from bhutils.direct import direct_converged_cost, direct_problem, solve_direct  # noqa: E402
 
 
@@ -252,6 +252,21 @@ def test_bad_costs_raise(heis):
 def test_bad_grid_raises(heis, kw):
     with pytest.raises(ValueError):
         solve_direct(heis, **kw)
+
+
+@pytest.mark.parametrize("kw, why", [({"seed": -1}, "seed must be ≥ 0"), ({"seed": 1.5}, "seed must be an integer"),
+                                     ({"tol": 0.0}, "tol must be positive"),
+                                     ({"max_iter": 0}, "max_iter must be ≥ 1"),
+                                     ({"verify_tol": float("nan")}, "verify_tol must be finite"),
+                                     ({"perturbation": -0.1}, "perturbation must be ≥ 0"),
+                                     ({"starts": 2.0}, "starts must be an integer"),
+                                     ({"chart": "yes"}, "chart must be True or False"),
+                                     ({"progress": 3}, "progress must be None or a callable")])
+def test_bad_options_are_named_before_any_solve(heis, kw, why):
+    """Every option of solve_direct is checked by the validation module that solve uses (a negative seed reached
+    numpy's default_rng and came back as its bare "expected non-negative integer")."""
+    with pytest.raises(BHError, match=why):
+        solve_direct(heis, intervals=4, **kw)
 
 
 def test_non_convergence(heis):

@@ -59,7 +59,8 @@ from .casadi_bridge import integrate_each, to_casadi
 from .errors import BHError, ConvergenceError, CostError, ShapeError, SymbolError
 from .solution import Check, Solution, finalize
 from .system import FirstOrderSystem
-from .validation import check_horizon, symbol_name
+from .validation import (check_horizon, check_number, check_positive_int, check_seed, check_tolerance,
+                         symbol_name)
 
 __all__ = [
     "DirectProblem",
@@ -1007,12 +1008,17 @@ def solve_direct(
     >>> round(sol.cost, 4)  # π|a|/T
     3.1416
     """
-    if isinstance(degree, bool) or not isinstance(degree, (int, np.integer)) or degree < 1:
-        raise ValueError(f"degree must be a positive int; got {degree!r}")
-    if isinstance(intervals, bool) or not isinstance(intervals, (int, np.integer)) or intervals < 1:
-        raise ValueError(f"intervals must be a positive int; got {intervals!r}")
-    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
-        raise ValueError(f"starts must be a positive int; got {starts!r}")
+    degree, intervals, starts, max_iter = (check_positive_int(v, name) for v, name in (
+        (degree, "degree"), (intervals, "intervals"), (starts, "starts"), (max_iter, "max_iter")))
+    tol, verify_tol = check_tolerance(tol, "tol"), check_tolerance(verify_tol, "verify_tol")
+    seed = check_seed(seed)
+    if check_number(perturbation, "perturbation") < 0:
+        raise BHError(f"perturbation must be ≥ 0; got {perturbation}")
+    for flag, name in ((raise_on_failure, "raise_on_failure"), (details, "details"), (chart, "chart")):
+        if not isinstance(flag, (bool, np.bool_)):
+            raise BHError(f"{name} must be True or False; got {flag!r}")
+    if progress is not None and not callable(progress):
+        raise BHError(f"progress must be None or a callable (i, k, cost, message); got {progress!r}")
     prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, cost, lagrangian, kind)
     t_build = time.perf_counter()
     tr = _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, bounds, ipopt_options, chart)

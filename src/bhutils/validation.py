@@ -85,6 +85,18 @@ def check_positive_int(value, what: str, minimum: int = 1) -> int:
     return int(value)
 
 
+def check_seed(value, what: str = "seed") -> int:
+    """A random seed: an int ≥ 0 (what ``numpy.random.default_rng`` takes), bools and fractions refused."""
+    return check_positive_int(value, what, 0)
+
+
+def check_progress(value) -> None:
+    """A progress option: True, False, None or a callable ``(i, k, cost, message)``."""
+    if not (value is None or isinstance(value, bool) or callable(value)):
+        raise BHError("progress must be True, False, None or a callable (i, k, cost, message); "
+                      f"got the {type(value).__name__} {value!r}")
+
+
 def check_tolerance(value, what: str) -> float:
     """A positive finite tolerance."""
     v = check_number(value, what)

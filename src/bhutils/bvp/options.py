@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 
 from ..errors import BHError
-from ..validation import check_choice, check_number, check_positive_int, check_tolerance
+from ..validation import check_choice, check_number, check_positive_int, check_progress, check_seed, check_tolerance
 
 __all__ = ["SolveOptions", "DEFAULT_STARTS", "METHODS"]
 
@@ -116,12 +116,10 @@ class SolveOptions:
         check_choice(self.on_singular, "on_singular", ("perturb", "raise"))
         if check_number(self.amplitude, "amplitude") < 0:
             raise BHError(f"amplitude must be ≥ 0; got {self.amplitude}")
-        check_number(self.seed, "seed")
-        object.__setattr__(self, "seed", int(self.seed))
+        object.__setattr__(self, "seed", check_seed(self.seed))
         if not isinstance(self.raise_on_failure, bool):
             raise BHError(f"raise_on_failure must be True or False; got {self.raise_on_failure!r}")
-        if not (self.progress is None or isinstance(self.progress, bool) or callable(self.progress)):
-            raise BHError("progress must be True, False, None or a callable (i, k, cost, message)")
+        check_progress(self.progress)
         if self.segments * self.steps + 1 > self.max_nodes:
             raise BHError(f"segments × steps + 1 = {self.segments * self.steps + 1} exceeds max_nodes = "
                           f"{self.max_nodes}; lower segments or steps, or raise max_nodes")
