@@ -6,7 +6,8 @@ After the search of the end point (or of its chart representatives), the default
 1. **widen**: twice the starts, when no second seed confirms the extremal;
 2. **reseed**: a 4× finer seeding grid, when the coarse seeds misjudged the extremals' costs
    by more than :data:`RESEED_ERROR` (its seeds refined only below the extremal's cost on
-   that grid; clearly cheaper ones that fail flag ``cheaper-seed-unresolved``);
+   that grid; clearly cheaper ones that fail flag ``cheaper-seed-unresolved``).  It replaces
+   step 1, whose seeds would come from the same misjudging grid;
 3. **rescue**: Newton from a direct multistart's minima, refined on finer and finer grids, when
    every seed failed or a cheaper seed could not be refined (``cheaper-seed-unresolved``);
 4. **cross-check**: a suspect extremal (huge, ill-determined multipliers) against a fine
@@ -111,17 +112,21 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
     tp = TwoPoint.build(cp, T, start, end)
     memo: dict = {}
     sol = _solve_configuration(tp, guess, opts, memo)
-    if _should_widen(sol, guess, opts):
+    widen, reseed = _should_widen(sol, guess, opts), _should_reseed(sol, guess, opts)
+    if widen and not reseed:
         # Only one seed reached the extremal: before returning it, ask twice as many seeds (the first
         # ones are the same seeds, so the result cannot get costlier).  This catches most misses.
         # Only a cheaper extremal replaces it: the same one reached again by more seeds is still
         # not shown to be the minimum, and keeps its flag.
         wider = replace(opts, starts=2 * DEFAULT_STARTS)
         sol = _search_again(tp, guess, sol, wider, memo, "widened", {"starts": wider.starts})
-    if _should_reseed(sol, guess, opts):
+    if reseed:
         # The coarse collocation misjudged the extremals' costs by more than RESEED_ERROR: its basins are
-        # then no guide either (a 3-link arm's seeds cost 214 for motions of 354–359).  The seeding is
-        # repeated on a 4× finer collocation, its seeds refined only below the extremal's cost there.
+        # then no guide either (a 3-link arm's seeds cost 214 for motions of 354–359), so more seeds on it
+        # would not be (the 6-link arm's widened search, 7 s, reached the same extremal).  The seeding is
+        # repeated on a 4× finer collocation, its seeds refined only below the extremal's cost there.  (With
+        # the widened search's 6 starts on it the arm's reseeding took 32 s instead of 16 s, for no cheaper
+        # extremal.)
         finer = replace(opts, collocation_intervals=4 * opts.collocation_intervals)
         bar = _bar_on_grid(tp, sol, finer)
         sol = _search_again(tp, guess, sol, finer, memo, "reseeded",
