@@ -758,6 +758,75 @@ def test_a_coarse_grid_that_misjudges_the_costs_is_replaced_by_a_finer_one():
     assert seeded.solver_success and seeded.attempt_cost == pytest.approx(sol.cost, rel=1e-5)
 
 
+def test_the_reseeded_search_replaces_the_widened_one(heis, monkeypatch):
+    """Where the coarse seeds misjudged the costs (the reseeding condition), the widened search would draw its
+    extra seeds from that same grid: only the reseeded search runs (the 6-link arm's widened search took 7 s
+    and reached the extremal it had).  Where only the widening's condition holds, it runs as before."""
+    from bhutils.bvp import driver
+
+    ex, cp = heis
+    searches = []
+    real = driver._search_again
+
+    def spy(tp, guess, sol, opts, memo, name, record, bar=None):
+        searches.append(name)
+        return real(tp, guess, sol, opts, memo, name, record, bar)
+
+    monkeypatch.setattr(driver, "_search_again", spy)
+    monkeypatch.setattr(driver, "_should_widen", lambda sol, guess, opts: sol.converged)
+    monkeypatch.setattr(driver, "_should_reseed", lambda sol, guess, opts: sol.converged)
+    sol = solve(cp, ex.T, ex.start, ex.end)
+    assert searches == ["reseeded"] and "widened" not in sol.info
+    assert sol.info["reseeded"]["collocation_intervals"] == 12
+    assert sol.converged and sol.cost == pytest.approx(math.pi, rel=1e-9)
+    searches.clear()
+    monkeypatch.setattr(driver, "_should_reseed", lambda sol, guess, opts: False)
+    sol = solve(cp, ex.T, ex.start, ex.end)
+    assert searches == ["widened"] and sol.info["widened"]["starts"] == 6
+
+
+def test_a_reseeded_search_tries_no_random_seed_for_a_failed_collocation_start(heis, monkeypatch):
+    """A failed start of the first search is replaced by the random seed of its index, with continuation; in a
+    reseeded search it is not (the first search had its random seeds; the 6-link arm's reseeding spent 26 s on
+    one and reached nothing), unless the finer grid gave no seed at all."""
+    from bhutils.bvp import search as search_module
+    from bhutils.bvp import seeding
+    from bhutils.bvp.model import TwoPoint
+    from bhutils.bvp.options import SolveOptions
+
+    ex, cp = heis
+    tp = TwoPoint.build(cp, ex.T, ex.start, ex.end)
+    opts = SolveOptions()
+    real = seeding.collocation_seeds
+    all_failed = {"on": False}
+
+    def start_1_fails(tp_, count, **kw):
+        seeds, note = real(tp_, count, **kw)
+        return ([None] * len(seeds) if all_failed["on"] else [None if i == 1 else s for i, s in enumerate(seeds)]), note
+
+    monkeypatch.setattr(seeding, "collocation_seeds", start_1_fails)
+    labels = [s.label for s, _ in search_module.plan(tp, None, opts)[0]]
+    assert "random 1" in labels
+    labels = [s.label for s, _ in search_module.plan(tp, None, opts, reseeded=True)[0]]
+    assert not any(lab.startswith("random") for lab in labels) and "collocation 0" in labels
+    all_failed["on"] = True
+    labels = [s.label for s, _ in search_module.plan(tp, None, opts, reseeded=True)[0]]
+    assert [lab for lab in labels if lab.startswith("random")] == ["random 0", "random 1", "random 2"]
+
+
+def test_a_seeding_start_past_the_iteration_limit_counts_as_failed(heis, monkeypatch):
+    """The seeding grid's collocations stop at SEED_MAX_ITER IPOPT iterations (a start that needs more is
+    wandering: one of the 6-link arm took 1170); with a limit no start meets, every start fails, and the
+    default still solves Heisenberg from the random seeds that replace them."""
+    from bhutils.bvp import seeding
+
+    ex, cp = heis
+    monkeypatch.setattr(seeding, "SEED_MAX_ITER", 2)
+    sol = solve(cp, ex.T, ex.start, {**ex.end, ex.basis.q[0]: 0.3})
+    assert sol.info["seeding"].startswith("collocation seeds") and ", 0 converged" in sol.info["seeding"]
+    assert sol.converged and all(a["seed"].startswith("random") for a in sol.info["attempts"])
+
+
 def test_a_reseeded_search_whose_cheaper_seeds_fail_flags_the_extremal(monkeypatch):
     """The chained form with 7 coordinates to a random end point (draw 1 of benchmarks/unseen_systems.py):
     two seeds reach 45.195, whose coarse seeds misjudged it by 32 %; the reseeded search on 12 intervals

@@ -30,7 +30,7 @@ from .model import TwoPoint, compile
 from .options import DEFAULT_STARTS, SolveOptions
 from .scipy_path import solve_scipy
 from .search import UNRESOLVED_MARGIN, Search, flag_cheaper_edge, plan
-from .seeding import collocate, on_boundary
+from .seeding import SEED_MAX_ITER, collocate, on_boundary
 
 __all__ = ["solve", "SolutionWarning"]
 
@@ -200,7 +200,8 @@ def _bar_on_grid(tp, sol, opts):
     """
     tp_end = _returned_end(tp, sol)
     try:
-        dsol = collocate(tp_end, intervals=opts.collocation_intervals, tol=opts.collocation_tol, guess=sol)[0]
+        dsol = collocate(tp_end, intervals=opts.collocation_intervals, tol=opts.collocation_tol, guess=sol,
+                         max_iter=SEED_MAX_ITER)[0]
     except Exception:  # noqa: BLE001 - the bar only saves time; without it every seed is refined
         return None
     return None if dsol is None else (dict(tp_end.end), float(dsol.attempt_cost))
@@ -409,7 +410,7 @@ def _solve_point(tp, guess, opts, memo=None, bar=None) -> Solution:
         return _solve_direct(tp, guess, opts)
     if opts.method == "solve_bvp":
         return solve_scipy(tp, guess, opts)
-    seeds, note = plan(tp, guess, opts)
+    seeds, note = plan(tp, guess, opts, reseeded=bar is not None)
     search = Search(tp, opts, memo, bar=bar[1] if bar is not None and bar[0] == dict(tp.end) else None)
     r = nonholonomic_rank(tp)
     # A leaf the collocation could not reach from any start: the end point is off the start's leaf.

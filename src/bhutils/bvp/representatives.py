@@ -104,11 +104,11 @@ def _same(a: dict, b: dict, periods: dict) -> bool:
 
 def _coarse_cost(tp, end, opts):
     """One coarse collocation start to ``end``: the NLP's cost, or None."""
-    from .seeding import collocate
+    from .seeding import SEED_MAX_ITER, collocate
 
     try:
         sols = collocate(replace(tp, end=end), intervals=opts.collocation_intervals, tol=opts.collocation_tol,
-                         seed=opts.seed)
+                         seed=opts.seed, max_iter=SEED_MAX_ITER)
     except Exception:  # noqa: BLE001 - a candidate that cannot be transcribed is simply solved in full
         return None
     return sols[0].attempt_cost if sols and sols[0] is not None else None

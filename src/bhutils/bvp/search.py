@@ -73,8 +73,14 @@ def _costlier_than_seed(cost: float, seed) -> bool:
         cost > 1.05 * seed.cost + 1e-6 * (1 + abs(seed.cost))
 
 
-def plan(tp, guess, opts) -> tuple[list, str]:
-    """The seeds of a solve, in order, as (seed, use_continuation) pairs, and a note on where they came from."""
+def plan(tp, guess, opts, reseeded: bool = False) -> tuple[list, str]:
+    """The seeds of a solve, in order, as (seed, use_continuation) pairs, and a note on where they came from.
+
+    A collocation start that failed is replaced by the random seed of its index, with continuation,
+    except in a ``reseeded`` search that has collocation seeds: the first search of the call had its
+    own random seeds, and the reseeding looks for what the finer grid sees (the 6-link arm's random
+    seed with continuation took 26 s there and reached nothing).
+    """
     k = opts.starts if opts.starts is not None else (1 if guess is not None else DEFAULT_STARTS)
     if guess is not None:
         guesses = guess if isinstance(guess, list) else [guess]
@@ -95,10 +101,15 @@ def plan(tp, guess, opts) -> tuple[list, str]:
         seeds, note = seeding.collocation_seeds(tp, k, seed=opts.seed, intervals=opts.collocation_intervals,
                                                 tol=opts.collocation_tol)
     out = []
+    # A reseeded search whose grid gave no seed at all still searches (the random seeds repeat the first
+    # search's attempts, which the memo holds).
+    replace_failed = not (reseeded and any(s is not None for s in seeds))
     for i in range(k):
         s = seeds[i] if i < len(seeds) else None
-        out.append((s, False) if s is not None else
-                   (seeding.random_seed(tp, i, seed=opts.seed, amplitude=opts.amplitude), True))
+        if s is not None:
+            out.append((s, False))
+        elif replace_failed:
+            out.append((seeding.random_seed(tp, i, seed=opts.seed, amplitude=opts.amplitude), True))
     out += [(s, False) for s in seeds[k:] if s is not None]  # start 0's mirror image
     if opts.seeding == "collocation" and seeds:
         probes = seeding.edge_probe_seeds(tp, intervals=opts.collocation_intervals, tol=opts.collocation_tol,

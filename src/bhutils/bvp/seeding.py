@@ -336,6 +336,14 @@ def _seed_from_rows(tp, t, Xg, gnames, what) -> Seed:
 #: Index of the seed from start 0's mirror image: apart from the multistart's, so that no ``starts`` shares it.
 MIRROR_INDEX = 900
 
+#: IPOPT's iteration limit for the collocations on the seeding grid (the seeds, the edge probes, the bar of a
+#: reseeded search and the representatives' coarse costs; the refinements and the direct method's own solves
+#: keep IPOPT's 3000).  On 168 default solves (8 draws of each system of the robustness sweep and of the unseen
+#: systems) every seeding start converged within 322 iterations, most within 5–50.  One start of the 6-link
+#: arm's 12-interval reseeding took 1170 (15.9 s of its 16 s) and led to no extremal; a start that needs more
+#: than this is wandering and counts as failed.
+SEED_MAX_ITER = 500
+
 
 def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) -> tuple[list, str]:
     """One seed per start of a coarse collocation multistart (None where IPOPT failed), and a note.
@@ -358,7 +366,7 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
         return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
     try:
         starts = collocate(tp, prob=prob, intervals=intervals, tol=tol, starts=count, seed=seed, mirror=True,
-                           details=True)
+                           details=True, max_iter=SEED_MAX_ITER)
     except (BHError, TypeError, ValueError) as exc:
         return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
     labels = [(i, f"collocation {i}") for i in range(count)] + [(MIRROR_INDEX, "collocation 0, mirrored")]
@@ -423,7 +431,8 @@ def edge_probe_seeds(tp, *, intervals: int, tol: float, seed: int) -> list:
         start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
         probes = direct.collocation_edge_probes(prob, tp.T, start, end, parameters=tp.cp.parameters,
                                                 intervals=intervals, tol=tol, reach=max(np.pi, 2.0 * tp.scale),
-                                                limit=EDGE_PROBES, details=bool(estimated_states(tp.system)))
+                                                limit=EDGE_PROBES, max_iter=SEED_MAX_ITER,
+                                                details=bool(estimated_states(tp.system)))
     except (BHError, TypeError, ValueError):
         return []
     seeds = []
@@ -451,7 +460,7 @@ def on_boundary(dsol) -> bool:
 
 
 def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0, guess=None, prob=None,
-              mirror: bool = False, details: bool = False) -> list:
+              mirror: bool = False, details: bool = False, max_iter: int = 3000) -> list:
     """LG3 collocations of the original problem behind ``tp`` (``bhutils.direct.collocation_starts``).
 
     One lightweight Solution per start (and, with ``mirror``, one more from start 0's mirror
@@ -459,7 +468,8 @@ def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0,
     estimates too (:func:`bhutils.direct.collocation_starts`), where a seed would use them
     (:func:`estimated_states`; elsewhere they are not computed).  The one way the indirect
     solver calls the direct method: seeds, the representatives' coarse costs and the
-    cross-check of suspect extremals.  The motion is kept where det Ψ has the start's sign
+    cross-check of suspect extremals.  ``max_iter`` is IPOPT's iteration limit per start
+    (:data:`SEED_MAX_ITER` on the seeding grid).  The motion is kept where det Ψ has the start's sign
     (``chart=True`` of :func:`bhutils.direct.solve_direct`): the necessary conditions hold
     only there, and a collocation may otherwise cross det Ψ = 0 between its points.
     """
@@ -469,7 +479,7 @@ def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0,
     start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
     return direct.collocation_starts(prob, tp.T, start, end, parameters=tp.cp.parameters, intervals=intervals,
                                      tol=tol, starts=starts, seed=seed, guess=guess, chart=True, mirror=mirror,
-                                     details=details and bool(estimated_states(tp.system)))
+                                     details=details and bool(estimated_states(tp.system)), max_iter=max_iter)
 
 
 def _direct_endpoints(tp, prob, values: dict) -> dict:
