@@ -59,8 +59,8 @@ from .casadi_bridge import integrate_each, to_casadi
 from .errors import BHError, ConvergenceError, CostError, ShapeError, SymbolError
 from .solution import Check, Solution, finalize
 from .system import FirstOrderSystem
-from .validation import (check_horizon, check_number, check_positive_int, check_seed, check_tolerance,
-                         symbol_name)
+from .validation import (check_horizon, check_number, check_positive_int, check_progress, check_seed,
+                         check_tolerance, symbol_name)
 
 __all__ = [
     "DirectProblem",
@@ -1017,8 +1017,7 @@ def solve_direct(
     for flag, name in ((raise_on_failure, "raise_on_failure"), (details, "details"), (chart, "chart")):
         if not isinstance(flag, (bool, np.bool_)):
             raise BHError(f"{name} must be True or False; got {flag!r}")
-    if progress is not None and not callable(progress):
-        raise BHError(f"progress must be None or a callable (i, k, cost, message); got {progress!r}")
+    check_progress(progress, allow_bool=False)
     prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, cost, lagrangian, kind)
     t_build = time.perf_counter()
     tr = _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, bounds, ipopt_options, chart)

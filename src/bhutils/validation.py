@@ -90,10 +90,11 @@ def check_seed(value, what: str = "seed") -> int:
     return check_positive_int(value, what, 0)
 
 
-def check_progress(value) -> None:
-    """A progress option: True, False, None or a callable ``(i, k, cost, message)``."""
-    if not (value is None or isinstance(value, bool) or callable(value)):
-        raise BHError("progress must be True, False, None or a callable (i, k, cost, message); "
+def check_progress(value, allow_bool: bool = True) -> None:
+    """A progress option: None, a callable ``(i, k, cost, message)``, or (``allow_bool``) True or False."""
+    if not (value is None or (allow_bool and isinstance(value, bool)) or callable(value)):
+        what = "True, False, None" if allow_bool else "None"
+        raise BHError(f"progress must be {what} or a callable (i, k, cost, message); "
                       f"got the {type(value).__name__} {value!r}")
 
 

@@ -101,8 +101,8 @@ def plan(tp, guess, opts, reseeded: bool = False) -> tuple[list, str]:
         seeds, note = seeding.collocation_seeds(tp, k, seed=opts.seed, intervals=opts.collocation_intervals,
                                                 tol=opts.collocation_tol)
     out = []
-    # A reseeded search whose grid gave no seed at all still searches (the random seeds repeat the first
-    # search's attempts, which the memo holds).
+    # A reseeded search whose grid gave no seed at all still searches (a random seed that the first search
+    # ran already comes from the memo).
     replace_failed = not (reseeded and any(s is not None for s in seeds))
     for i in range(k):
         s = seeds[i] if i < len(seeds) else None
