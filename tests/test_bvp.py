@@ -261,6 +261,11 @@ def test_bad_guess_shape(heis):
         solve(cp, 1.0, ex.start, ex.end, guess=np.zeros((5, 10)))
     with pytest.raises(ShapeError):
         solve(cp, 1.0, ex.start, ex.end, guess=lambda t: np.zeros((6, 2)))
+    # A function of t that ignores t: named as such, not as a grid of one time point.
+    with pytest.raises(ShapeError, match=r"one column per time point.*got \(3,\)"):
+        solve(cp, 1.0, ex.start, ex.end, guess=lambda t: [0.0, 0.0, 1.0])
+    with pytest.raises(ShapeError, match=r"one column per time point.*got \(\)"):
+        solve(cp, 1.0, ex.start, ex.end, guess=lambda t: 0.0)
     with pytest.raises(ShapeError):
         solve(cp, 1.0, ex.start, ex.end, guess=(np.linspace(0, 1, 4), np.zeros((6, 5))))
 

@@ -279,10 +279,11 @@ def from_guess(tp, guess, grid: int = 257) -> Seed:
             X = np.asarray(guess(t), dtype=float)
         except Exception as exc:  # noqa: BLE001 - the user's function failed: say so, with its error
             raise BHError(f"the guess callable failed at t = linspace(0, T, {grid}): {type(exc).__name__}: {exc}") from exc
-        X = guess_array(X.reshape(X.shape[0], -1) if X.ndim else X, X.shape[0] if X.ndim else 0,
-                        "array returned by the guess callable")
-        if X.shape[1] != grid:
-            raise ShapeError(f"guess(t) must return one column per time point: shape (rows, {grid}); got {X.shape}")
+        if X.ndim != 2 or X.shape[1] != grid:
+            # Checked before the rows: a function that ignores t (returns one state vector) is the usual slip.
+            raise ShapeError(f"guess(t) must return one column per time point of t = linspace(0, T, {grid}): "
+                             f"shape (rows, {grid}); got {X.shape}")
+        X = guess_array(X, X.shape[0], "array returned by the guess callable")
         return _seed_from_rows(tp, t, X, _default_names(tp, X.shape[0]), "the guess callable")
     if isinstance(guess, tuple) and len(guess) == 2:
         tg = np.asarray(guess[0], dtype=float)
