@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import functools
 import http.server
+import re
 import threading
+import time
 
 import pytest
 from chromium import REQUIRED, ROOT, driver, is_local, requested_urls, save_screenshot  # noqa: F401
@@ -92,11 +94,36 @@ def server():
     httpd.server_close()
 
 
+#: ``<meta http-equiv="refresh" content="0; url=...">`` of a page that only redirects (the root index.html).
+REFRESH = re.compile(r'<meta http-equiv="refresh" content="\d+;\s*url=([^"]+)"', re.IGNORECASE)
+
+
+def _follow_redirect(driver, page: str, seconds: float = 20.0) -> None:
+    """If ``page`` redirects by a meta refresh, wait until the browser has landed on its target.
+
+    The probe would otherwise start on the redirecting page and finish on its target, half loaded
+    (once: "page has math but MathJax is not loaded" for index.html, whose target has math).
+    """
+    m = REFRESH.search((HTML / page).read_text(encoding="utf-8"))
+    if m is None:
+        return
+    target = (HTML / page).parent.joinpath(m.group(1)).resolve().relative_to(HTML.resolve()).as_posix()
+    assert (HTML / target).is_file(), f"{page} redirects to {target}, which the build does not have"
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        if driver.current_url.endswith("/" + target) and \
+                driver.execute_script("return document.readyState") == "complete":
+            return
+        time.sleep(0.05)
+    pytest.fail(f"{page} did not redirect to {target} within {seconds:g} s (at {driver.current_url})")
+
+
 @pytest.mark.parametrize("page", PAGES)
 def test_page(page, server, driver):
     driver.get_log("performance")  # drop what earlier pages left
     driver.get_log("browser")
     driver.get(f"{server}/{page}")
+    _follow_redirect(driver, page)
     result = driver.execute_async_script(PAGE_PROBE)
 
     save_screenshot(driver, page.removesuffix(".html").replace("/", "__"))
