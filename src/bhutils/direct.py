@@ -59,7 +59,7 @@ from .casadi_bridge import integrate_each, to_casadi
 from .errors import BHError, ConvergenceError, CostError, ShapeError, SymbolError
 from .solution import Check, Solution, finalize
 from .system import FirstOrderSystem
-from .validation import (check_horizon, check_number, check_positive_int, check_progress, check_seed,
+from .validation import (check_flag, check_horizon, check_number, check_positive_int, check_progress, check_seed,
                          check_tolerance, symbol_name)
 
 __all__ = [
@@ -1015,8 +1015,7 @@ def solve_direct(
     if check_number(perturbation, "perturbation") < 0:
         raise BHError(f"perturbation must be ≥ 0; got {perturbation}")
     for flag, name in ((raise_on_failure, "raise_on_failure"), (details, "details"), (chart, "chart")):
-        if not isinstance(flag, (bool, np.bool_)):
-            raise BHError(f"{name} must be True or False; got {flag!r}")
+        check_flag(flag, name)
     check_progress(progress, allow_bool=False)
     prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, cost, lagrangian, kind)
     t_build = time.perf_counter()

@@ -85,6 +85,13 @@ def check_positive_int(value, what: str, minimum: int = 1) -> int:
     return int(value)
 
 
+def check_flag(value, what: str) -> bool:
+    """A switch: True or False (not 0, 1 or a string)."""
+    if not isinstance(value, bool):
+        raise BHError(f"{what} must be True or False; got {value!r}")
+    return value
+
+
 def check_seed(value, what: str = "seed") -> int:
     """A random seed: an int ≥ 0 (what ``numpy.random.default_rng`` takes), bools and fractions refused."""
     return check_positive_int(value, what, 0)

@@ -17,9 +17,10 @@ import functools
 import http.server
 import re
 import threading
-import time
 
 import pytest
+from selenium.common.exceptions import TimeoutException
+from selenium.webdriver.support.ui import WebDriverWait
 from chromium import REQUIRED, ROOT, driver, is_local, requested_urls, save_screenshot  # noqa: F401
 
 HTML = ROOT / "book" / "_build" / "html"
@@ -109,13 +110,12 @@ def _follow_redirect(driver, page: str, seconds: float = 20.0) -> None:
         return
     target = (HTML / page).parent.joinpath(m.group(1)).resolve().relative_to(HTML.resolve()).as_posix()
     assert (HTML / target).is_file(), f"{page} redirects to {target}, which the build does not have"
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < seconds:
-        if driver.current_url.endswith("/" + target) and \
-                driver.execute_script("return document.readyState") == "complete":
-            return
-        time.sleep(0.05)
-    pytest.fail(f"{page} did not redirect to {target} within {seconds:g} s (at {driver.current_url})")
+    try:
+        WebDriverWait(driver, seconds, poll_frequency=0.05).until(
+            lambda d: d.current_url.endswith("/" + target)
+            and d.execute_script("return document.readyState") == "complete")
+    except TimeoutException:
+        pytest.fail(f"{page} did not redirect to {target} within {seconds:g} s (at {driver.current_url})")
 
 
 @pytest.mark.parametrize("page", PAGES)

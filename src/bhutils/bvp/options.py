@@ -11,7 +11,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 
 from ..errors import BHError
-from ..validation import check_choice, check_number, check_positive_int, check_progress, check_seed, check_tolerance
+from ..validation import (check_choice, check_flag, check_number, check_positive_int, check_progress, check_seed,
+                          check_tolerance)
 
 __all__ = ["SolveOptions", "DEFAULT_STARTS", "METHODS"]
 
@@ -117,8 +118,7 @@ class SolveOptions:
         if check_number(self.amplitude, "amplitude") < 0:
             raise BHError(f"amplitude must be ≥ 0; got {self.amplitude}")
         object.__setattr__(self, "seed", check_seed(self.seed))
-        if not isinstance(self.raise_on_failure, bool):
-            raise BHError(f"raise_on_failure must be True or False; got {self.raise_on_failure!r}")
+        check_flag(self.raise_on_failure, "raise_on_failure")
         check_progress(self.progress)
         if self.segments * self.steps + 1 > self.max_nodes:
             raise BHError(f"segments × steps + 1 = {self.segments * self.steps + 1} exceeds max_nodes = "
