@@ -740,11 +740,13 @@ def test_a_seed_whose_newton_run_leaves_its_basin_is_refined_from_its_finer_coll
 
 def test_a_coarse_grid_that_misjudges_the_costs_is_replaced_by_a_finer_one():
     """The planar 3-link arm (Theorem 2) to a random rest configuration: the 3-interval collocation seeds cost
-    214–370 for motions of 354–359 (a median gap of 34 %), and every seed led to the extremal 359.41, which
-    the default returned unflagged.  A coarse grid that misjudges the costs that much also misplaces the
-    basins, so the default search is repeated on 12 intervals, which finds the minimum 353.680.  A 12-start
-    direct multistart on 16 intervals finds the same motion, and a 48-interval collocation seeded with the
-    extremal agrees."""
+    214–370 for motions of 354–359 (a median gap of 30 %).  A coarse grid that misjudges the costs that much
+    also misplaces the basins, so the default search is repeated on 12 intervals.  Until 2026-12-25 every
+    coarse seed led to the extremal 359.41, and the reseeded search found the minimum 353.680.  Since the
+    collocations of a state-dependent mass matrix carry the accelerations as variables, and the seeds recover
+    their jerks and costates with more damping, a coarse seed reaches it in the first search; the draw of
+    the widened-search test below needs the finer grid.  A 12-start direct multistart on 16 intervals finds
+    the same motion, and a 48-interval collocation seeded with the extremal agrees."""
     from bhutils.direct import solve_direct
 
     arm = E.planar_arm(3)
@@ -753,7 +755,7 @@ def test_a_coarse_grid_that_misjudges_the_costs_is_replaced_by_a_finer_one():
     sol = solve(S, arm.T, arm.start, end)
     _assert_good(sol)
     record = sol.info["reseeded"]
-    assert record["collocation_intervals"] == 12 and record["seed_error"] > 0.2 and record["cost_before"] > 359.4
+    assert record["collocation_intervals"] == 12 and record["seed_error"] > 0.2
     assert sol.cost < 353.7
     # The arm is stiff for a uniform grid: these collocations fail their re-integration check (deviation
     # 0.02 at N = 16), so their NLP costs are compared, to the grid's accuracy.
@@ -763,31 +765,55 @@ def test_a_coarse_grid_that_misjudges_the_costs_is_replaced_by_a_finer_one():
     assert seeded.solver_success and seeded.attempt_cost == pytest.approx(sol.cost, rel=1e-5)
 
 
-def test_the_reseeded_search_replaces_the_widened_one(heis, monkeypatch):
-    """Where the coarse seeds misjudged the costs (the reseeding condition), the widened search would draw its
-    extra seeds from that same grid: only the reseeded search runs (the 6-link arm's widened search took 7 s
-    and reached the extremal it had).  Where only the widening's condition holds, it runs as before."""
+def test_after_a_reseeding_the_widened_search_draws_from_the_finer_grid(heis, monkeypatch):
+    """Where the coarse seeds misjudged the costs (the reseeding condition) the search is first repeated on
+    the 4× finer grid; if the extremal is then still not confirmed by a second seed, the widened search
+    draws its extra seeds from that finer grid, under its rules (its bar, no random continuation).  A
+    3-link arm's default reached 507.77 on the reseeded grid, and the widened search the minimum 418.94
+    (below).  Where only the widening's condition holds, it runs on the default grid, as before."""
     from bhutils.bvp import driver
 
     ex, cp = heis
     searches = []
     real = driver._search_again
 
-    def spy(tp, guess, sol, opts, memo, name, record, bar=None):
-        searches.append(name)
-        return real(tp, guess, sol, opts, memo, name, record, bar)
+    def spy(tp, guess, sol, opts, memo, name, record, bar=None, stage=None):
+        searches.append((name, stage or name, opts.collocation_intervals, opts.starts, bar is not None))
+        return real(tp, guess, sol, opts, memo, name, record, bar, stage)
 
     monkeypatch.setattr(driver, "_search_again", spy)
     monkeypatch.setattr(driver, "_should_widen", lambda sol, guess, opts: sol.converged)
     monkeypatch.setattr(driver, "_should_reseed", lambda sol, guess, opts: sol.converged)
     sol = solve(cp, ex.T, ex.start, ex.end)
-    assert searches == ["reseeded"] and "widened" not in sol.info
-    assert sol.info["reseeded"]["collocation_intervals"] == 12
+    assert searches == [("reseeded", "reseeded", 12, None, True), ("widened", "reseeded", 12, 6, True)]
+    assert sol.info["reseeded"]["collocation_intervals"] == 12 and sol.info["widened"]["collocation_intervals"] == 12
     assert sol.converged and sol.cost == pytest.approx(math.pi, rel=1e-9)
     searches.clear()
     monkeypatch.setattr(driver, "_should_reseed", lambda sol, guess, opts: False)
     sol = solve(cp, ex.T, ex.start, ex.end)
-    assert searches == ["widened"] and sol.info["widened"]["starts"] == 6
+    assert searches == [("widened", "widened", 3, 6, False)] and sol.info["widened"]["starts"] == 6
+
+
+def test_a_widened_search_on_the_reseeded_grid_finds_the_minimum():
+    """The 3-link arm to (−0.943, −0.704, 0.856) at rest: the 3-interval seeds misjudge the costs by 42 % and
+    lead to 725.80; the reseeded search on 12 intervals reaches 507.77, found by one seed only; the widened
+    search, 6 starts on 12 intervals, reaches 418.935.  A 12-start direct multistart on 16 intervals finds
+    the same motion (418.86 on that grid, 5 of its 12 starts), and a 48-interval collocation seeded with the
+    extremal agrees.  (Before the widening ran after a reseeding, the default returned 507.77, flagged
+    not-confirmed-minimum only.)"""
+    from bhutils.direct import solve_direct
+
+    arm = E.planar_arm(3)
+    S = dynamic_optimal_control(arm.basis, arm.lagrangian, arm.cost)
+    end = {**arm.end, **dict(zip(arm.basis.q, (-0.9426219832561109, -0.7041478308450881, 0.856422045920739)))}
+    sol = solve(S, arm.T, arm.start, end)
+    _assert_good(sol)
+    assert sol.info["reseeded"]["cost_before"] > 725 and sol.info["widened"]["cost_before"] > 507
+    assert sol.cost < 419.0
+    multistart = solve_direct(arm, arm.T, arm.start, end, intervals=16, starts=12, seed=1, raise_on_failure=False)
+    assert multistart.solver_success and multistart.attempt_cost == pytest.approx(sol.cost, rel=1e-3)
+    seeded = solve_direct(arm, arm.T, arm.start, end, intervals=48, guess=sol, raise_on_failure=False)
+    assert seeded.solver_success and seeded.attempt_cost == pytest.approx(sol.cost, rel=1e-5)
 
 
 def test_a_reseeded_search_tries_no_random_seed_for_a_failed_collocation_start(heis, monkeypatch):
@@ -819,6 +845,49 @@ def test_a_reseeded_search_tries_no_random_seed_for_a_failed_collocation_start(h
     assert [lab for lab in labels if lab.startswith("random")] == ["random 0", "random 1", "random 2"]
 
 
+def test_a_search_that_will_be_reseeded_spends_no_escalation_on_its_failed_seeds(heis, monkeypatch):
+    """When the converged seeds show that the coarse grid misjudges the costs by more than RESEED_ERROR, the
+    driver repeats the search on a 4× finer grid; the first search then escalates no failed seed (the 6-link
+    arm's escalations took 34 of its 59 s, on seeds costing 168–217 for motions of 949–959).  A search that
+    is not followed by a reseeded one (``reseeds=False``), or whose seeds judge the costs well, escalates."""
+    import numpy as np
+
+    from bhutils.bvp import search as search_module
+    from bhutils.bvp import seeding
+    from bhutils.bvp.globalise import Attempt
+    from bhutils.bvp.model import TwoPoint
+    from bhutils.bvp.options import SolveOptions
+
+    ex, cp = heis
+    tp = TwoPoint.build(cp, ex.T, ex.start, ex.end)
+    refined = []
+    monkeypatch.setattr(search_module, "refine",
+                        lambda tp_, seed, opts, rng, **kw: refined.append(seed.label) or Attempt(seed=seed, V=None,
+                                                                                               M=0, K=0))
+
+    def escalations(reseeds: bool, seed_cost: float) -> list:
+        search = search_module.Search(tp, SolveOptions(), reseeds=reseeds)
+        t, X = np.linspace(0, 1, 3), np.zeros((tp.n, 3))
+        good = seeding.Seed(label="collocation 0", kind="collocation", t=t, X=X, cost=seed_cost)
+        bad = seeding.Seed(label="collocation 1", kind="collocation", t=t, X=X, cost=seed_cost, index=1,
+                           refine=lambda N=None: None)
+        search.attempts = [Attempt(seed=good, V=None, M=16, K=2, ok=True, cost=math.pi),
+                           Attempt(seed=bad, V=None, M=16, K=2, origin=bad)]
+        search._rngs[1] = np.random.default_rng(0)
+        refined.clear()
+        search._escalate(1)
+        return search.attempts[1].escalations
+
+    misjudged = 0.5 * math.pi  # a 50 % seed error
+    assert search_module.RESEED_ERROR < 0.5
+    deferred = escalations(True, misjudged)
+    assert refined == [] and any(e.startswith("escalation deferred") for e in deferred)
+    escalations(False, misjudged)
+    assert refined == ["random 1"]
+    escalations(True, 0.99 * math.pi)
+    assert refined == ["random 1"]
+
+
 def test_a_seeding_start_past_the_iteration_limit_counts_as_failed(heis, monkeypatch):
     """The seeding grid's collocations stop at SEED_MAX_ITER IPOPT iterations (a start that needs more is
     wandering: one of the 6-link arm took 1170); with a limit no start meets, every start fails, and the
@@ -847,8 +916,10 @@ def test_a_reseeded_search_whose_cheaper_seeds_fail_flags_the_extremal(monkeypat
                                 -0.27290682071345085, 0.5666015712304322, -0.1183370176793892)))
     default = solve(S, ex.T, ex.start, end)  # the seeds' own multiplier estimates reach the reference
     assert default.converged and default.cost == pytest.approx(42.572, rel=1e-4)
-    # With recovered multipliers, and without the rescue that now follows such a flag:
+    # With recovered multipliers (by the light recovery step of that time), and without the rescue that now
+    # follows such a flag:
     monkeypatch.setattr(seeding, "ESTIMATED", {})
+    monkeypatch.setattr(seeding, "SEED_RECOVERY", {"iterations": 1, "reg": 1e-4})
     monkeypatch.setattr(driver, "RESCUE_CANDIDATES", 0)
     with pytest.warns(UserWarning, match="cheaper-seed-unresolved"):
         sol = solve(S, ex.T, ex.start, end)

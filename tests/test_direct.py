@@ -204,6 +204,28 @@ def test_guess_from_a_solution_warm_starts():
     assert warm.converged and warm.info["iterations"] < cold.info["iterations"]
 
 
+def test_a_state_dependent_mass_matrix_is_transcribed_with_the_accelerations_as_variables(monkeypatch):
+    """Where M(q) depends on the state, M a = Q − h is a constraint at every LG point and the accelerations are
+    NLP variables, instead of the expanded symbolic solve a = M⁻¹(Q − h) (the 6-link arm on 12 intervals took
+    1176 IPOPT iterations and 18 s that way, 40 iterations and 0.25 s this way).  Both are the same NLP: on the
+    2-link arm, which has one minimum, they reach the same cost, and the implicit one passes the re-integration
+    of its controls through the explicit dynamics.  A constant M (the rigid body's) stays explicit."""
+    from bhutils.direct import DirectProblem
+
+    arm = examples.planar_arm(2)
+    fs = direct_problem(arm).transcription_functions({})
+    assert fs[2] is not None and fs[2].nz == 2
+    body = examples.rigid_body(inertia=(1, 2, 3))
+    assert direct_problem(body).transcription_functions({})[2] is None
+    implicit = solve_direct(arm, intervals=12)
+    assert implicit.converged
+    monkeypatch.setattr(DirectProblem, "transcription_functions",
+                        lambda self, values: (*self._build(self, values)[:2], None))
+    explicit = solve_direct(examples.planar_arm(2), intervals=12)
+    assert explicit.converged
+    assert implicit.cost == pytest.approx(explicit.cost, rel=1e-7)
+
+
 def test_ipopt_is_silent(capfd):
     solve_direct(examples.heisenberg(), intervals=6)
     out, err = capfd.readouterr()

@@ -19,6 +19,16 @@ the interval ends, and the cost integrated by the LG quadrature.  The cost
 reported is that quadrature (order 2·degree in the interval length for smooth
 solutions), and :func:`direct_converged_cost` doubles N until it settles.
 
+The decision vector is ``V = [Xb, Xc, W, Z]``, each block column-major: the
+states at the N + 1 interval ends, the states at the K = N·degree LG points,
+the controls there and, for a dynamic problem whose mass matrix M depends on
+the state, the accelerations u̇^I there.  Those problems collocate
+``M(q, u) u̇ = Q − h(q, u)`` as constraints (:class:`ImplicitDynamics`)
+rather than the solve u̇ = M⁻¹(Q − h), which CasADi would expand into one large
+expression per LG point; both are the same NLP.  The constraints are ordered
+collocation, continuity, then those mass-matrix rows, then ``chart=True``'s
+bounds.
+
 Costate estimates
 -----------------
 The collocation constraints are written ``h f(X_kj, W_kj) − Σ_r C_rj X_kr = 0``
@@ -113,7 +123,13 @@ class DirectProblem:
 
     def casadi_functions(self, values: Mapping):
         """CasADi functions f(x, w) and L(x, w) with the parameters fixed to ``values``."""
-        return self._build(self, values)
+        return self.transcription_functions(values)[:2]
+
+    def transcription_functions(self, values: Mapping):
+        """(f, L, implicit): f and L as in :meth:`casadi_functions`, and the
+        :class:`ImplicitDynamics` the transcription uses instead where it has them (None otherwise)."""
+        built = self._build(self, values)
+        return (*built, None) if len(built) == 2 else tuple(built)
 
     def chart_function(self, values: Mapping):
         """The chart's edge functions as a CasADi function of the NLP states, or None.
@@ -141,6 +157,22 @@ class DirectProblem:
         x = ca.SX.sym("x", self.n_states)
         pos = [list(self.states).index(c) for c in q]
         return ca.Function("chart", [x], [fq(ca.vertcat(*[x[i] for i in pos]))])
+
+
+@dataclass(frozen=True)
+class ImplicitDynamics:
+    """Dynamics ẋ = xdot(x, w, z) with algebraic variables z fixed by residual(x, w, z) = 0.
+
+    The transcription then carries z at every collocation point as NLP variables (after x and w)
+    and the residual as equality constraints; ``z(x, w)`` gives their values for a guess.  The
+    dynamic problems use it for a mass matrix that depends on the state (z: the accelerations).
+    """
+
+    xdot: Any
+    residual: Any
+    cost: Any
+    z: Any
+    nz: int
 
 
 def _symbols_by_name(group) -> dict:
@@ -227,7 +259,20 @@ def _dynamic_problem(basis: QuasiBasis, lagrangian, cost, defaults=None, paramet
         M = ca.reshape(fM(q, u, p), k, k)
         acc = ca.solve(M, w - fh(q, u, p))
         xdot = ca.vertcat(fq(q, u, p), acc)
-        return ca.Function("f", [x, w], [xdot]), ca.Function("L", [x, w], [fg(q, u, w, acc, p)])
+        f, L = ca.Function("f", [x, w], [xdot]), ca.Function("L", [x, w], [fg(q, u, w, acc, p)])
+        if not ca.depends_on(M, x):
+            return f, L
+        # A mass matrix that depends on the state: the accelerations become NLP variables z with
+        # M(q, u) z = Q − h(q, u) as constraints.  The symbolic solve above, expanded, makes every
+        # IPOPT iteration costly and the NLP badly conditioned: the 6-link arm on 12 intervals took
+        # 1176 iterations and 18 s.
+        z = ca.SX.sym("z", k)
+        implicit = ImplicitDynamics(
+            xdot=ca.Function("f_z", [x, w, z], [ca.vertcat(fq(q, u, p), z)]),
+            residual=ca.Function("r_z", [x, w, z], [ca.mtimes(M, z) - (w - fh(q, u, p))]),
+            cost=ca.Function("L_z", [x, w, z], [fg(q, u, w, z, p)]),
+            z=ca.Function("z", [x, w], [acc]), nz=k)
+        return f, L, implicit
 
     return DirectProblem(
         kind="dynamic", states=tuple(basis.q) + tuple(uf), controls=tuple(Qf), cost=g,
@@ -527,7 +572,9 @@ class _Transcription:
         self.x0, self.xT = x0, xT
         nx, nw, d = prob.n_states, prob.n_controls, self.d
         self.nx, self.nw = nx, nw
-        self.f, self.L = prob.casadi_functions(values)
+        self.f, self.L, self.implicit = prob.transcription_functions(values)
+        nz = self.implicit.nz if self.implicit is not None else 0
+        self.nz = nz
         self.values = values
         self.tau, C, D, B = _collocation_matrices(d)
         self.B = B
@@ -536,19 +583,25 @@ class _Transcription:
         K = N * d
         nXb, nXc, nW = nx * (N + 1), nx * K, nw * K
         self.sizes = (nXb, nXc, nW)
-        V = ca.MX.sym("V", nXb + nXc + nW)
+        # The decision vector: V = [Xb, Xc, W, Z], each column-major: the states at the N + 1 interval
+        # bounds, the states at the K = N·d LG points, the controls there, and (implicit dynamics only)
+        # the algebraic variables there.
+        V = ca.MX.sym("V", nXb + nXc + nW + nz * K)
         Xb = ca.reshape(V[:nXb], nx, N + 1)
         Xc = ca.reshape(V[nXb : nXb + nXc], nx, K)
-        W = ca.reshape(V[nXb + nXc :], nw, K)
+        W = ca.reshape(V[nXb + nXc : nXb + nXc + nW], nw, K)
+        Z = ca.reshape(V[nXb + nXc + nW :], nz, K) if nz else None
         IN = ca.DM.eye(N)
         dX = ca.mtimes(Xb[:, :N], ca.kron(IN, ca.DM(C[0:1, :]))) + ca.mtimes(Xc, ca.kron(IN, ca.DM(C[1:, :])))
-        F = self.f.map(K)(Xc, W)
+        F = self.f.map(K)(Xc, W) if Z is None else self.implicit.xdot.map(K)(Xc, W, Z)
         colloc = h * F - dX
         Xend = Xb[:, :N] * D[0] + ca.mtimes(Xc, ca.kron(IN, ca.DM(D[1:].reshape(-1, 1))))
         cont = Xb[:, 1:] - Xend
-        Lv = self.L.map(K)(Xc, W)
+        Lv = self.L.map(K)(Xc, W) if Z is None else self.implicit.cost.map(K)(Xc, W, Z)
         J = h * ca.mtimes(Lv, ca.DM(np.tile(B, N)))
         g = ca.vertcat(ca.vec(colloc), ca.vec(cont))
+        if Z is not None:
+            g = ca.vertcat(g, ca.vec(self.implicit.residual.map(K)(Xc, W, Z)))
         self.ng_colloc = nx * K
         self.ng_eq = g.shape[0]
         # chart=True: det Ψ at every LG point keeps the start's sign, with a margin (bounds in set_endpoints).
@@ -586,8 +639,9 @@ class _Transcription:
                 raise SymbolError(f"bounds given for {nm}, which is neither a state {sn} nor a control {cn}")
         lbXb = np.tile(lo_x[:, None], (1, N + 1))
         ubXb = np.tile(hi_x[:, None], (1, N + 1))
-        self.lbx = np.concatenate([lbXb.ravel("F"), np.tile(lo_x, K), np.tile(lo_w, K)])
-        self.ubx = np.concatenate([ubXb.ravel("F"), np.tile(hi_x, K), np.tile(hi_w, K)])
+        free_z = np.full(nz * K, np.inf)
+        self.lbx = np.concatenate([lbXb.ravel("F"), np.tile(lo_x, K), np.tile(lo_w, K), -free_z])
+        self.ubx = np.concatenate([ubXb.ravel("F"), np.tile(hi_x, K), np.tile(hi_w, K), free_z])
         self.set_endpoints(x0, xT)
         # times
         self.t_b = np.linspace(0.0, self.T, N + 1)
@@ -671,7 +725,10 @@ class _Transcription:
             # pseudo-inverse (65 × 64 for the 65-coordinate Heisenberg system: 0.9 s a call).
             W = np.stack([np.linalg.lstsq(Jw[i], rhs[i], rcond=None)[0] for i in range(K)], axis=1)
         Xb[:, 0], Xb[:, -1] = self.x0, self.xT
-        return np.concatenate([Xb.ravel("F"), Xc.ravel("F"), W.ravel("F")])
+        parts = [Xb.ravel("F"), Xc.ravel("F"), W.ravel("F")]
+        if self.implicit is not None:
+            parts.append(np.array(self.implicit.z.map(K)(Xc, W)).ravel("F"))
+        return np.concatenate(parts)
 
     def default_guess(self, rng, amplitude, harmonics):
         x0, xT, T = self.x0, self.xT, self.T
@@ -707,12 +764,12 @@ class _Transcription:
     def package(self, res, st, elapsed, extra_info, start, end, system, details=True, verify_tol=1e-3, verify=None):
         verify = details if verify is None else verify
         nx, nw, N, d = self.nx, self.nw, self.N, self.d
-        nXb, nXc, _ = self.sizes
+        nXb, nXc, nW = self.sizes
         K = N * d
         V = np.array(res["x"]).ravel()
         Xb = V[:nXb].reshape(N + 1, nx).T
         Xc = V[nXb : nXb + nXc].reshape(K, nx).T
-        W = V[nXb + nXc :].reshape(K, nw).T
+        W = V[nXb + nXc : nXb + nXc + nW].reshape(K, nw).T
         lam = np.array(res["lam_g"]).ravel()[: self.ng_colloc].reshape(K, nx).T
         costates = lam / np.tile(self.B, N)[None, :]
         Xall = np.concatenate([Xb[:, :N].T[:, None, :], Xc.T.reshape(N, d, nx)], axis=1)

@@ -3,11 +3,11 @@
 After the search of the end point (or of its chart representatives), the default (no guess,
 ``starts`` not given) may search again, each time keeping the cheaper verified extremal:
 
-1. **widen**: twice the starts, when no second seed confirms the extremal;
-2. **reseed**: a 4× finer seeding grid, when the coarse seeds misjudged the extremals' costs
-   by more than :data:`RESEED_ERROR` (its seeds refined only below the extremal's cost on
-   that grid; clearly cheaper ones that fail flag ``cheaper-seed-unresolved``).  It replaces
-   step 1, whose seeds would come from the same misjudging grid;
+1. **reseed**: a 4× finer seeding grid, when the coarse seeds misjudged the extremals' costs
+   by more than :data:`~.search.RESEED_ERROR` (its seeds refined only below the extremal's cost on
+   that grid; clearly cheaper ones that fail flag ``cheaper-seed-unresolved``);
+2. **widen**: twice the starts, when no second seed confirms the extremal (on the reseeded grid,
+   under its rules, if step 1 ran);
 3. **rescue**: Newton from a direct multistart's minima, refined on finer and finer grids, when
    every seed failed or a cheaper seed could not be refined (``cheaper-seed-unresolved``);
 4. **cross-check**: a suspect extremal (huge, ill-determined multipliers) against a fine
@@ -29,7 +29,7 @@ from .diagnosis import explain, nonholonomic_rank, precheck
 from .model import TwoPoint, compile
 from .options import DEFAULT_STARTS, SolveOptions
 from .scipy_path import solve_scipy
-from .search import UNRESOLVED_MARGIN, Search, flag_cheaper_edge, plan
+from .search import RESEED_ERROR, UNRESOLVED_MARGIN, Search, flag_cheaper_edge, plan
 from .seeding import SEED_MAX_ITER, collocate, on_boundary
 
 __all__ = ["solve", "SolutionWarning"]
@@ -112,26 +112,29 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
     tp = TwoPoint.build(cp, T, start, end)
     memo: dict = {}
     sol = _solve_configuration(tp, guess, opts, memo)
-    widen, reseed = _should_widen(sol, guess, opts), _should_reseed(sol, guess, opts)
-    if widen and not reseed:
+    grid, bar = opts, None
+    if _should_reseed(sol, guess, opts):
+        # The coarse collocation misjudged the extremals' costs by more than RESEED_ERROR: its basins are
+        # then no guide either (a 3-link arm's seeds cost 214 for motions of 354–359).  The seeding is
+        # repeated on a 4× finer collocation, its seeds refined only below the extremal's cost there.
+        grid = replace(opts, collocation_intervals=4 * opts.collocation_intervals)
+        bar = _bar_on_grid(tp, sol, grid)
+        sol = _search_again(tp, guess, sol, grid, memo, "reseeded",
+                            {"collocation_intervals": grid.collocation_intervals,
+                             "seed_error": sol.info["seed_error"], "bar": None if bar is None else bar[1]}, bar)
+    if _should_widen(sol, guess, grid):
         # Only one seed reached the extremal: before returning it, ask twice as many seeds (the first
         # ones are the same seeds, so the result cannot get costlier).  This catches most misses.
         # Only a cheaper extremal replaces it: the same one reached again by more seeds is still
-        # not shown to be the minimum, and keeps its flag.
-        wider = replace(opts, starts=2 * DEFAULT_STARTS)
-        sol = _search_again(tp, guess, sol, wider, memo, "widened", {"starts": wider.starts})
-    if reseed:
-        # The coarse collocation misjudged the extremals' costs by more than RESEED_ERROR: its basins are
-        # then no guide either (a 3-link arm's seeds cost 214 for motions of 354–359), so more seeds on it
-        # would not be (the 6-link arm's widened search, 7 s, reached the same extremal).  The seeding is
-        # repeated on a 4× finer collocation, its seeds refined only below the extremal's cost there.  (With
-        # the widened search's 6 starts on it the arm's reseeding took 32 s instead of 16 s, for no cheaper
-        # extremal.)
-        finer = replace(opts, collocation_intervals=4 * opts.collocation_intervals)
-        bar = _bar_on_grid(tp, sol, finer)
-        sol = _search_again(tp, guess, sol, finer, memo, "reseeded",
-                            {"collocation_intervals": finer.collocation_intervals,
-                             "seed_error": sol.info["seed_error"], "bar": None if bar is None else bar[1]}, bar)
+        # not shown to be the minimum, and keeps its flag.  After a reseeding the new seeds come from
+        # its finer grid, under its rules (the bar, no random continuation): a 3-link arm's default
+        # reached 507.77 there, the widened search the minimum 418.94.
+        wider = replace(grid, starts=2 * DEFAULT_STARTS)
+        if bar is not None:
+            bar = _bar_on_grid(tp, sol, wider)
+        sol = _search_again(tp, guess, sol, wider, memo, "widened",
+                            {"starts": wider.starts, "collocation_intervals": wider.collocation_intervals}, bar,
+                            stage="reseeded" if grid is not opts else "widened")
     if _should_rescue(sol, guess, opts):
         sol = _rescue_with_direct(tp, sol, opts)
     if opts.method == "indirect" and verification.suspect(sol):
@@ -147,22 +150,23 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
     return sol
 
 
-def _solve_configuration(tp, guess, opts, memo=None, bar=None) -> Solution:
+def _solve_configuration(tp, guess, opts, memo=None, bar=None, stage: str = "first") -> Solution:
     """The literal end point, or every chart representative of it that can matter (``bar``: see
-    :func:`_bar_on_grid`)."""
+    :func:`_bar_on_grid`; ``stage``: see :func:`_solve_point`)."""
     ends = representatives.candidates(tp, opts)
     if len(ends) == 1:
-        return _solve_point(tp, guess, opts, memo, bar)
-    return representatives.search(tp, ends, lambda tp_: _solve_point(tp_, guess, opts, memo, bar), opts)
+        return _solve_point(tp, guess, opts, memo, bar, stage)
+    return representatives.search(tp, ends, lambda tp_: _solve_point(tp_, guess, opts, memo, bar, stage), opts)
 
 
-def _search_again(tp, guess, sol, opts, memo, name: str, record: dict, bar=None) -> Solution:
+def _search_again(tp, guess, sol, opts, memo, name: str, record: dict, bar=None, stage: str | None = None) -> Solution:
     """A second search with other options; its extremal replaces ``sol`` only if it is cheaper.
 
     ``info[name]`` records the two costs.  The replaced Solution's edge evidence carries over
-    (:func:`flag_cheaper_edge`).
+    (:func:`flag_cheaper_edge`).  ``stage`` (default ``name``) says which rules its seeds follow
+    (:func:`_solve_point`).
     """
-    second = _solve_configuration(tp, guess, opts, memo, bar)
+    second = _solve_configuration(tp, guess, opts, memo, bar, stage=stage or name)
     record = {**record, "cost_before": sol.cost, "cost_after": second.cost, "converged": second.converged}
     if second.converged and second.cost < sol.cost * (1 - 1e-9):
         sol, first = second, sol
@@ -214,17 +218,16 @@ def _should_widen(sol, guess, opts) -> bool:
             and bool({"not-confirmed-minimum", "cheaper-seed-unresolved"} & set(sol.flags)))
 
 
-#: Relative gap between the extremal returned and its coarse collocation seed's cost above which the default
-#: search is repeated on a 4× finer collocation (measured: the sweep's systems up to 0.031, a 2-link arm up to
-#: 0.041, a 3-link arm 0.16–0.39, the 6-link arm 0.81).
-RESEED_ERROR = 0.10
+def _reseedable(guess, opts) -> bool:
+    """A default search (no guess, ``starts`` not given, collocation seeds): one that the driver repeats on a
+    finer seeding grid when its seeds misjudge the costs."""
+    return guess is None and opts.starts is None and opts.method == "indirect" and opts.seeding == "collocation"
 
 
 def _should_reseed(sol, guess, opts) -> bool:
-    """The default search (no guess, ``starts`` not given) returned an extremal whose coarse seed misjudged
-    its cost by more than :data:`RESEED_ERROR`."""
-    return (sol.converged and guess is None and opts.starts is None and opts.method == "indirect"
-            and opts.seeding == "collocation" and sol.info.get("seed_error", 0.0) > RESEED_ERROR)
+    """The default search returned an extremal whose coarse seeds misjudged the costs by more than
+    :data:`~.search.RESEED_ERROR`."""
+    return sol.converged and _reseedable(guess, opts) and sol.info.get("seed_error", 0.0) > RESEED_ERROR
 
 
 #: The rescue's coarse multistart: its grid (LG3 intervals) and its starts (and start 0's mirror).
@@ -398,20 +401,22 @@ def _cross_check_with_direct(tp, sol, opts) -> Solution:
     return finalize(sol, sol.checks + [check], solver_message=sol.reason)
 
 
-def _solve_point(tp, guess, opts, memo=None, bar=None) -> Solution:
+def _solve_point(tp, guess, opts, memo=None, bar=None, stage: str = "first") -> Solution:
     """One two-point problem (one end point), by the chosen method; never raises for a failed solve.
 
     ``memo`` carries the attempts of earlier searches of the same call, which repeat seeds; ``bar``
     (end point, cost) lets the search skip the collocation seeds of that end point that are not
-    cheaper than the cost (:func:`_bar_on_grid`).
+    cheaper than the cost (:func:`_bar_on_grid`).  ``stage`` is the driver's search: "first", or
+    that of :func:`_search_again` ("widened", "reseeded").
     """
     precheck(tp)
     if opts.method == "direct":
         return _solve_direct(tp, guess, opts)
     if opts.method == "solve_bvp":
         return solve_scipy(tp, guess, opts)
-    seeds, note = plan(tp, guess, opts, reseeded=bar is not None)
-    search = Search(tp, opts, memo, bar=bar[1] if bar is not None and bar[0] == dict(tp.end) else None)
+    seeds, note = plan(tp, guess, opts, reseeded=stage == "reseeded")
+    search = Search(tp, opts, memo, bar=bar[1] if bar is not None and bar[0] == dict(tp.end) else None,
+                    reseeds=stage == "first" and _reseedable(guess, opts))
     r = nonholonomic_rank(tp)
     # A leaf the collocation could not reach from any start: the end point is off the start's leaf.
     off_leaf = r is not None and r < tp.system.basis.n and guess is None and opts.seeding == "collocation" and \

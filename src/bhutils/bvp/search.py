@@ -65,6 +65,11 @@ SKIP_MARGIN = 0.10
 BAR_MARGIN = 1e-4
 #: A failed seed of a reseeded search this much below its bar (relative) flags the earlier extremal.
 UNRESOLVED_MARGIN = 0.01
+#: Relative gap between the extremals and their coarse collocation seeds' costs above which the default search
+#: is repeated on a 4× finer collocation (measured: the sweep's systems up to 0.031, a 2-link arm up to 0.041, a
+#: 3-link arm 0.16–0.39, the 6-link arm 0.81).  The driver reseeds (``driver._should_reseed``), and a search that
+#: will be reseeded spends no escalation on its failed seeds (:meth:`Search._escalate`).
+RESEED_ERROR = 0.10
 
 
 def _costlier_than_seed(cost: float, seed) -> bool:
@@ -161,8 +166,11 @@ def _is_twin(att) -> bool:
 class Search:
     """The attempts and verified extremals of one two-point problem ``tp`` under ``opts``."""
 
-    def __init__(self, tp, opts, memo: dict | None = None, bar: float | None = None):
+    def __init__(self, tp, opts, memo: dict | None = None, bar: float | None = None, reseeds: bool = False):
         self.tp, self.opts = tp, opts
+        # The driver repeats this search on a 4× finer seeding grid if its seeds misjudge the costs by more
+        # than RESEED_ERROR: their escalations would then be spent on a grid that misplaces its basins.
+        self.reseeds = reseeds
         # The collocation cost, on this search's grid, of an extremal found before (a reseeded search):
         # a seed that is not cheaper leads back to it or to a costlier one and is not refined.
         self.bar = bar
@@ -177,6 +185,12 @@ class Search:
     # ------------------------------------------------------------------ stage 1: seeds → extremals
     def refine_all(self, seeds) -> None:
         """Every seed, then the random-continuation fallback of those that failed and still matter.
+
+        In a search that the driver repeats on a finer grid because its seeds misjudge the costs
+        (``reseeds``, :meth:`_reseed_due`), the escalations are left to that search.  Every seed
+        is still refined: the arm with 3 links reaches its minimum only from one of the coarse
+        seeds after another had shown the misjudgement (its 12-interval seeds all lead back to
+        the costlier extremal).
 
         The fallback is the slow escalation; it runs after all seeds so that it is spent only
         where it can change the answer: when no extremal is known yet, or for a failed seed
@@ -307,6 +321,13 @@ class Search:
         att = self.attempts[i]
         seed = att.origin
         best = self._best_cost()
+        if self._reseed_due():
+            # The 6-link arm's first search spent 34 of its 59 s here, on 3-interval seeds whose costs
+            # (168–217) misjudge the extremals' (949–959) by 81 %; the reseeded search repeats every seed
+            # on the 4× finer grid, with escalations of its own.
+            att.escalations.append(f"escalation deferred: the coarse collocation misjudges the extremals' costs by "
+                                   f"{100 * self.seed_error():.0f} %, and the search is repeated on a 4× finer grid")
+            return
         if best is not None and att.edge:
             att.escalations.append("random-seed fallback not tried: the seed's finer collocation presses against "
                                    "the chart's edge, and an extremal is known")
@@ -321,7 +342,9 @@ class Search:
         else:
             nxt = self._escalate_fine(seed, att, i)
             if not nxt.ok and self.bar is not None:
-                # A reseeded search: the first search, with its random-continuation fallback, already ran.
+                # A reseeded search: random continuation from the same starts is no better guided by a finer grid
+                # (the first search of a call that reseeds defers it as well); the driver's rescue, Newton from
+                # fine direct minima, is the next step where a clearly cheaper seed failed.
                 nxt.escalations.append("random-seed fallback not tried: a reseeded search")
             elif not nxt.ok and (not nxt.edge or self._best_cost() is None):
                 other = seeding.random_seed(tp, seed.index, seed=opts.seed, amplitude=opts.amplitude)
@@ -465,6 +488,26 @@ class Search:
         f = self._memo[key]
         return f if f is not None and f.boundary and not f.crossed else None
 
+    def _reseed_due(self) -> bool:
+        """The driver will repeat this search on a 4× finer grid: the seeds converged so far misjudge the
+        costs by more than :data:`RESEED_ERROR`.  The escalations of its failed seeds are left to that search."""
+        if not self.reseeds:
+            return False
+        error = self.seed_error()
+        return error is not None and error > RESEED_ERROR
+
+    def seed_error(self) -> float | None:
+        """How far the collocation seeds' costs were from the extremals they led to (relative; None before
+        an interior collocation seed converged).
+
+        The median over the converged interior seeds, so that one seed whose Newton run left its basin
+        does not decide: a coarse grid that misjudges costs by more than :data:`RESEED_ERROR` also
+        misplaces its basins (the driver reseeds).
+        """
+        gaps = [abs(a.cost - a.source.cost) / max(abs(a.cost), 1e-300) for a in self.attempts
+                if a.ok and a.source.kind == "collocation" and a.source.cost is not None and not a.edge]
+        return float(np.median(gaps)) if gaps else None
+
     # ------------------------------------------------------------------ stage 2: extremals → one verified
     def _verified(self, att: Attempt):
         """(attempt, verified Solution or None); a failed verification escalates to 2× segments and steps."""
@@ -533,13 +576,9 @@ class Search:
             if _costlier_than_seed(best.cost, batt.seed):
                 best.flags = sorted(set(best.flags) | {"costlier-than-seed"})
             best.flags = sorted(set(best.flags) | self._cheaper_seeds(best))
-            # How far the coarse collocation's costs were from the extremals they led to (the median over the
-            # converged interior seeds, so that one seed whose Newton run left its basin does not decide): a
-            # coarse grid that misjudges costs by this much also misplaces its basins (the driver reseeds).
-            gaps = [abs(a.cost - a.source.cost) / max(abs(a.cost), 1e-300) for a in good
-                    if a.source.kind == "collocation" and a.source.cost is not None and not a.edge]
-            if gaps:
-                best.info["seed_error"] = float(np.median(gaps))
+            error = self.seed_error()
+            if error is not None:
+                best.info["seed_error"] = error
         distinct = distinct_by_cost(sorted(good, key=lambda a: a.cost), lambda a: a.cost)
         chosen = self.attempts[best_i] if best_i is not None else None
         best.extremals = [{"cost": a.cost, "seed": a.seed.label, "verified": a is chosen,

@@ -105,8 +105,8 @@ def recover(cp, t: np.ndarray, rows: dict, fill: np.ndarray | None = None, itera
     Layer by layer (:meth:`~.model.Model.layers`), each unknown layer takes
     ``iterations`` regularised Gauss–Newton steps on ``f_E(x) = d/dt x_E``,
     damped towards the previous values with weight ``reg`` (relative to the
-    mean squared sensitivity): strong damping for rough guesses, whose finite
-    differences are noisy; one lightly damped step for collocation seeds.
+    mean squared sensitivity).  Guesses and collocation seeds take two steps
+    with ``reg`` = 1e-3 (:func:`_seed_states`).
     """
     model = cp.model
     n = model.n
@@ -500,13 +500,28 @@ def _direct_endpoints(tp, prob, values: dict) -> dict:
     return out
 
 
+#: The recovery of a collocation seed's missing states (:func:`recover`'s iterations and damping).  They are
+#: missing for Theorem 2, whose a, ȷ and μ come from differentiating the coordinates; Theorem 1's seeds carry
+#: every state (the estimates).
+SEED_RECOVERY = {"iterations": 2, "reg": 1e-3}
+
+
 def _seed_states(tp, dsol, grid):
     """Every state on ``grid`` from a collocation solution: its states, controls and costate estimates
-    (:func:`solution_rows`), the rest recovered (one light step)."""
+    (:func:`solution_rows`), the rest recovered as a guess's are.
+
+    The recovered layers differentiate the collocation polynomial, whose derivatives jump at the interval
+    ends.  One lightly damped step (``reg`` = 1e-4, used before 2026-12-25) passed that noise on: from the
+    6-link arm's 12-interval minimum (949.306) Newton stalled at residual 137 on 128 segments, and converged
+    to the minimum 948.990 from the same minimum with two steps damped by 1e-3 (:data:`SEED_RECOVERY`, the
+    guess path's recovery).  The damping pulls towards the previous values, zero for a state not given:
+    where large multipliers are recovered (Theorem 1 without its estimates, the chained form's μ up to 48)
+    the light step did better, but those seeds carry the estimates.
+    """
     idx = {symbol_name(s): i for i, s in enumerate(tp.system.states)}
     Xd, got = solution_rows(dsol, estimated_states(tp.system), grid)
     rows = {idx[name]: Xd[k] for k, name in enumerate(got) if name in idx}
     if not rows:
         return None
-    X = recover(tp.cp, grid, rows, iterations=1, reg=1e-4)
+    X = recover(tp.cp, grid, rows, **SEED_RECOVERY)
     return X if np.all(np.isfinite(X)) else None
