@@ -11,7 +11,7 @@ import sympy as sp
 
 from bhutils import examples as E
 from bhutils import bvp as bvp_module
-from bhutils.bvp import compile, solve, verify
+from bhutils.bvp import DEFAULT_STARTS, compile, solve, verify
 from bhutils.errors import BHError, ConvergenceError, ShapeError, SingularError, SymbolError
 from bhutils.optimal import dynamic_optimal_control, kinematic_optimal_control
 from bhutils.solution import Solution
@@ -663,10 +663,13 @@ def test_the_cheapest_extremal_is_returned_not_the_first(heis):
         assert d.converged and d.cost == pytest.approx(math.pi, rel=1e-4)
 
 
-def test_an_extremal_that_no_second_seed_confirms_widens_the_default_search():
-    """The dynamic vertical disc to a random end point (from benchmarks/robustness.py): the three default
-    seeds give one extremal at 139.09 that no other seed confirms; the default then asks six seeds, the
-    first three being the same, and returns the minimum 109.5498 (the 12-start direct reference)."""
+def test_an_extremal_that_no_second_seed_confirms_widens_the_default_search(monkeypatch):
+    """The dynamic vertical disc to a random end point (from benchmarks/robustness.py): three seeds give one
+    extremal at 139.09 that no other seed confirms.  With three default seeds (until 2026-12-25) the default
+    then asked six, the first three being the same, and returned the minimum 109.5498 (the 12-start direct
+    reference); the six default seeds of today reach it at once, and the widening doubles them in turn."""
+    from bhutils.bvp import driver, search
+
     ex = E.vertical_disc(dynamic=True)
     S = dynamic_optimal_control(ex.basis, ex.lagrangian, ex.cost)
     x, y, th, ph = ex.basis.q
@@ -676,9 +679,13 @@ def test_an_extremal_that_no_second_seed_confirms_widens_the_default_search():
     assert three.converged and "not-confirmed-minimum" in three.flags and three.cost > 139.0
     sol = solve(S, ex.T, ex.start, end)
     _assert_good(sol)
-    assert sol.info["widened"]["starts"] == 6 and sol.info["widened"]["cost_before"] == pytest.approx(three.cost)
     assert sol.cost == pytest.approx(109.54980670598951, rel=1e-9)
     assert solve(S, ex.T, ex.start, end, starts=6).cost == pytest.approx(sol.cost, rel=1e-12)
+    monkeypatch.setattr(driver, "DEFAULT_STARTS", 3)
+    monkeypatch.setattr(search, "DEFAULT_STARTS", 3)
+    widened = solve(S, ex.T, ex.start, end)
+    assert widened.info["widened"]["starts"] == 6 and widened.info["widened"]["cost_before"] == pytest.approx(three.cost)
+    assert widened.cost == pytest.approx(sol.cost, rel=1e-9)
 
 
 def test_start_0s_mirror_image_finds_the_other_branch_of_a_nearly_symmetric_problem():
@@ -700,7 +707,7 @@ def test_start_0s_mirror_image_finds_the_other_branch_of_a_nearly_symmetric_prob
     sol = solve(S, ex.T, start, end)
     _assert_good(sol)
     assert sol.info["attempts"][0]["seed"] == "collocation 0, mirrored" and sol.cost < 180.0
-    assert {round(e["cost"], 2) for e in sol.extremals} <= {round(sol.cost, 2), 349.43}
+    assert min(e["cost"] for e in sol.extremals) == pytest.approx(sol.cost, rel=1e-12)
     multistart = solve_direct(ex, ex.T, start, end, intervals=48, starts=8)
     assert multistart.converged and sol.cost <= multistart.cost * (1 + 1e-9)
     seeded = solve_direct(ex, ex.T, start, end, intervals=64, guess=sol)
@@ -785,31 +792,38 @@ def test_after_a_reseeding_the_widened_search_draws_from_the_finer_grid(heis, mo
     monkeypatch.setattr(driver, "_should_widen", lambda sol, guess, opts: sol.converged)
     monkeypatch.setattr(driver, "_should_reseed", lambda sol, guess, opts: sol.converged)
     sol = solve(cp, ex.T, ex.start, ex.end)
-    assert searches == [("reseeded", "reseeded", 12, None, True), ("widened", "reseeded", 12, 6, True)]
+    assert searches == [("reseeded", "reseeded", 12, None, True), ("widened", "reseeded", 12, 12, True)]
     assert sol.info["reseeded"]["collocation_intervals"] == 12 and sol.info["widened"]["collocation_intervals"] == 12
     assert sol.converged and sol.cost == pytest.approx(math.pi, rel=1e-9)
     searches.clear()
     monkeypatch.setattr(driver, "_should_reseed", lambda sol, guess, opts: False)
     sol = solve(cp, ex.T, ex.start, ex.end)
-    assert searches == [("widened", "widened", 3, 6, False)] and sol.info["widened"]["starts"] == 6
+    assert searches == [("widened", "widened", 3, 12, False)] and sol.info["widened"]["starts"] == 12
 
 
 def test_a_widened_search_on_the_reseeded_grid_finds_the_minimum():
     """The 3-link arm to (−0.943, −0.704, 0.856) at rest: the 3-interval seeds misjudge the costs by 42 % and
     lead to 725.80; the reseeded search on 12 intervals reaches 507.77, found by one seed only; the widened
-    search, 6 starts on 12 intervals, reaches 418.935.  A 12-start direct multistart on 16 intervals finds
+    search, 6 starts on 12 intervals, reaches 418.935 (that was with three default seeds; the six of today
+    reach it in the first search).  A 12-start direct multistart on 16 intervals finds
     the same motion (418.86 on that grid, 5 of its 12 starts), and a 48-interval collocation seeded with the
     extremal agrees.  (Before the widening ran after a reseeding, the default returned 507.77, flagged
     not-confirmed-minimum only.)"""
+    from bhutils.bvp import driver, search
     from bhutils.direct import solve_direct
 
     arm = E.planar_arm(3)
     S = dynamic_optimal_control(arm.basis, arm.lagrangian, arm.cost)
     end = {**arm.end, **dict(zip(arm.basis.q, (-0.9426219832561109, -0.7041478308450881, 0.856422045920739)))}
-    sol = solve(S, arm.T, arm.start, end)
+    sol = solve(S, arm.T, arm.start, end)  # six default seeds reach the minimum at once
     _assert_good(sol)
-    assert sol.info["reseeded"]["cost_before"] > 725 and sol.info["widened"]["cost_before"] > 507
     assert sol.cost < 419.0
+    with pytest.MonkeyPatch.context() as m:  # the three default seeds of that time
+        m.setattr(driver, "DEFAULT_STARTS", 3)
+        m.setattr(search, "DEFAULT_STARTS", 3)
+        three = solve(S, arm.T, arm.start, end)
+    assert three.info["reseeded"]["cost_before"] > 725 and three.info["widened"]["cost_before"] > 507
+    assert three.cost == pytest.approx(sol.cost, rel=1e-9)
     multistart = solve_direct(arm, arm.T, arm.start, end, intervals=16, starts=12, seed=1, raise_on_failure=False)
     assert multistart.solver_success and multistart.attempt_cost == pytest.approx(sol.cost, rel=1e-3)
     seeded = solve_direct(arm, arm.T, arm.start, end, intervals=48, guess=sol, raise_on_failure=False)
@@ -842,7 +856,7 @@ def test_a_reseeded_search_tries_no_random_seed_for_a_failed_collocation_start(h
     assert not any(lab.startswith("random") for lab in labels) and "collocation 0" in labels
     all_failed["on"] = True
     labels = [s.label for s, _ in search_module.plan(tp, None, opts, reseeded=True)[0]]
-    assert [lab for lab in labels if lab.startswith("random")] == ["random 0", "random 1", "random 2"]
+    assert [lab for lab in labels if lab.startswith("random")] == [f"random {i}" for i in range(DEFAULT_STARTS)]
 
 
 def test_a_search_that_will_be_reseeded_spends_no_escalation_on_its_failed_seeds(heis, monkeypatch):

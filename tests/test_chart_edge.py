@@ -134,8 +134,8 @@ def test_edge_probes_start_on_the_margin_and_find_the_edge_motion():
                                    heis.end) == []
 
 
-# A draw of benchmarks/robustness.py (car, seed 2026, draw 8): no random start of the seeding multistart
-# comes near φ = π/2, where the cheapest motion turns.
+# A draw of benchmarks/robustness.py (car, seed 2026, draw 8): none of the three random starts of the seeding
+# multistart of that time came near φ = π/2, where the cheapest motion turns (of today's six, start 4 does).
 CAR_END = {"x": 0.05894588461736139, "y": -0.5839008784049895, "theta": 0.8429049848850552,
            "phi": 0.33299552959090506}
 
@@ -144,12 +144,13 @@ def test_the_edge_probes_flag_a_cheaper_motion_that_the_multistart_missed():
     car = E.car()
     S = kinematic_optimal_control(car.basis, car.cost)
     end = {**car.end, **{c: CAR_END[str(c)] for c in car.basis.q}}
-    with pytest.warns(UserWarning, match="cheaper-at-singularity"):
-        sol = solve(S, car.T, car.start, end)
-    assert sol.converged and "cheaper-at-singularity" in sol.flags
-    edge = [c for c in sol.info["cheaper_seeds"] if c["where"] == "chart's edge"]
-    assert any(c["seed"].startswith("edge probe") and c["cost"] < sol.cost for c in edge)
-    assert "edge probe" in sol.info["seeding"]
+    for starts, first in ((3, "edge probe"), (None, "collocation 4")):
+        with pytest.warns(UserWarning, match="cheaper-at-singularity"):
+            sol = solve(S, car.T, car.start, end, starts=starts)
+        assert sol.converged and "cheaper-at-singularity" in sol.flags
+        edge = [c for c in sol.info["cheaper_seeds"] if c["where"] == "chart's edge"]
+        assert any(c["seed"].startswith(first) and c["cost"] < sol.cost for c in edge)
+        assert "edge probe" in sol.info["seeding"]
 
 
 def test_edge_evidence_survives_a_stage_that_replaces_the_solution():

@@ -17,7 +17,7 @@ from ..validation import (check_choice, check_flag, check_number, check_positive
 __all__ = ["SolveOptions", "DEFAULT_STARTS", "METHODS"]
 
 #: Seeds tried when ``starts`` is not given and there is no guess.
-DEFAULT_STARTS = 3
+DEFAULT_STARTS = 6
 METHODS = ("indirect", "direct", "solve_bvp")
 #: Aliases kept from earlier releases.
 _ALIASES = {"direct_intervals": "collocation_intervals", "direct_tol": "collocation_tol"}
