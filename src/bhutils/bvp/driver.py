@@ -216,9 +216,9 @@ def _should_widen(sol, guess, opts) -> bool:
     or that a cheaper interior seed leaves in doubt, or its seeds reached several distinct extremals.
 
     Several extremals show that the seeds' basins split the problem: on 30 random end points of the 3-link
-    arm, every miss of the first search had reached two or three, and one (358.887 for 358.631) was confirmed
-    by two seeds.  On the paper's systems the seeds reach one (5 random end points each of Heisenberg, the
-    vertical disc, the sphere and the sleigh).
+    arm, the four draws that three seeds missed each reached two or three with six seeds, and six seeds
+    still missed one of them (358.887 for 358.631, confirmed by two seeds).  On the paper's systems the
+    seeds reach one (5 random end points each of Heisenberg, the vertical disc, the sphere and the sleigh).
     """
     return (sol.converged and guess is None and opts.starts is None and opts.method == "indirect"
             and (bool({"not-confirmed-minimum", "cheaper-seed-unresolved"} & set(sol.flags))
