@@ -111,9 +111,10 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
     cp = compile(problem, parameters)
     tp = TwoPoint.build(cp, T, start, end)
     memo: dict = {}
-    sol = _solve_configuration(tp, guess, opts, memo)
+    sol = first = _solve_configuration(tp, guess, opts, memo)
     grid, bar = opts, None
-    if _should_reseed(sol, guess, opts):
+    reseeded = _should_reseed(sol, guess, opts)
+    if reseeded:
         # The coarse collocation misjudged the extremals' costs by more than RESEED_ERROR: its basins are
         # then no guide either (a 3-link arm's seeds cost 214 for motions of 354–359).  The seeding is
         # repeated on a 4× finer collocation, its seeds refined only below the extremal's cost there.
@@ -130,11 +131,11 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
         # its finer grid, under its rules (the bar, no random continuation): a 3-link arm's default
         # reached 507.77 there, the widened search the minimum 418.94.
         wider = replace(grid, starts=2 * DEFAULT_STARTS)
-        if bar is not None:
-            bar = _bar_on_grid(tp, sol, wider)
+        if bar is not None and sol is not first:
+            bar = _bar_on_grid(tp, sol, wider)  # the reseeding found a cheaper extremal: its bar
         sol = _search_again(tp, guess, sol, wider, memo, "widened",
                             {"starts": wider.starts, "collocation_intervals": wider.collocation_intervals}, bar,
-                            stage="reseeded" if grid is not opts else "widened")
+                            stage="reseeded" if reseeded else "widened")
     if _should_rescue(sol, guess, opts):
         sol = _rescue_with_direct(tp, sol, opts)
     if opts.method == "indirect" and verification.suspect(sol):

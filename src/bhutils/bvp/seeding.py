@@ -248,6 +248,10 @@ def solution_rows(sol, estimated: set, t) -> tuple[np.ndarray, list]:
     return X, got
 
 
+#: The recovery of the states a guess lacks (:func:`recover`'s iterations and damping).
+GUESS_RECOVERY = {"iterations": 2, "reg": 1e-3}
+
+
 def from_guess(tp, guess, grid: int = 257) -> Seed:
     """A seed from a user's guess (see the module docstring for the accepted forms).
 
@@ -329,7 +333,7 @@ def _seed_from_rows(tp, t, Xg, gnames, what) -> Seed:
         raise ShapeError(f"{what} lacks the coordinates {missing}; a guess must give at least every coordinate")
     rows = {k: Xg[j] for k, j in where.items()}
     complete = len(rows) == tp.n
-    X = np.array([rows[k] for k in range(tp.n)]) if complete else recover(tp.cp, t, rows, iterations=2, reg=1e-3)
+    X = np.array([rows[k] for k in range(tp.n)]) if complete else recover(tp.cp, t, rows, **GUESS_RECOVERY)
     return Seed(label="guess", kind="guess", t=t, X=X)
 
 
@@ -500,10 +504,10 @@ def _direct_endpoints(tp, prob, values: dict) -> dict:
     return out
 
 
-#: The recovery of a collocation seed's missing states (:func:`recover`'s iterations and damping).  They are
-#: missing for Theorem 2, whose a, ȷ and μ come from differentiating the coordinates; Theorem 1's seeds carry
-#: every state (the estimates).
-SEED_RECOVERY = {"iterations": 2, "reg": 1e-3}
+#: The recovery of a collocation seed's missing states (:func:`recover`'s iterations and damping): that of a
+#: guess.  They are missing for Theorem 2, whose a, ȷ and μ come from differentiating the coordinates;
+#: Theorem 1's seeds carry every state (the estimates).
+SEED_RECOVERY = GUESS_RECOVERY
 
 
 def _seed_states(tp, dsol, grid):
