@@ -602,6 +602,25 @@ def test_start_conditions_are_validated():
         solve(S, 1.0, {x: 0.0}, {x: 1.0})
 
 
+def test_newton_stops_at_once_where_the_segments_blow_up():
+    """x' = y, y' = c y on 4 segments from y = 1: with c = 120 a segment multiplies y by e^30, the residual is
+    1e13 times the nodes and Newton stops before its first step (each step of such a run cost a dense
+    least-squares solve: 1.2 s at 1536 unknowns); with c = 4 (e^1 per segment) it converges."""
+    from bhutils.bvp.model import TwoPoint
+    from bhutils.bvp.newton import BLOWUP, newton
+
+    x, y = sp.symbols("x y")
+    for c, blows_up in ((120, True), (4, False)):
+        S = FirstOrderSystem(states=(x, y), rhs=[y, c * y], fixed_start=(x,), fixed_end=(x,))
+        tp = TwoPoint.build(compile(S), 1.0, {x: 0.0}, {x: 1.0})
+        res = newton(tp, 4, 16, np.ones((2, 4)), tol=1e-10, max_iter=20)
+        if blows_up:
+            assert res.residual > BLOWUP * 2 and res.iterations == 0 and res.nfev == 1
+            assert res.reason.startswith("the integration of the segments blew up")
+        else:
+            assert res.reason == "" and res.residual < 1e-9
+
+
 def test_dynamic_classical_form_gives_theorem_2s_cost():
     """The rigid body (m = 0) in the 4n + m Euler–Poisson form, through `solve`, against Theorem 2."""
     from bhutils.classical import dynamic_classical

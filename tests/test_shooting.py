@@ -144,8 +144,15 @@ def test_unstable_products_fall_back_to_the_full_system():
     factor = bvp.newton.Condensed(Jseg, n, M, S, E)
     assert not factor.ok
     r = np.ones(len(S) + n * (M - 1) + len(E))
-    delta, rank, unexplained, J, f = bvp.newton.step(Jseg, r, np.zeros((n, M)), n, M, S, E)
-    assert f is None and J is not None and delta.shape == (n * M,)
+    delta, rank, unexplained, f = bvp.newton.step(Jseg, r, np.zeros((n, M)), n, M, S, E)
+    assert f is None and delta.shape == (n * M,)
+    # The full block system, built dense only for its rank-revealing least squares (the end rows are 4^39
+    # times the start's: the LU step is refused): the step leaves the residual that least squares leaves.
+    J = bvp.newton.assemble_jacobian(Jseg, n, M, S, E)
+    best = np.linalg.lstsq(J, -r, rcond=1e-12)[0]
+    left = np.linalg.norm(J @ best + r) / np.linalg.norm(r)
+    assert rank < n * M and unexplained == pytest.approx(left, rel=1e-6)
+    assert np.linalg.norm(J @ delta + r) / np.linalg.norm(r) == pytest.approx(left, rel=1e-6)
 
 
 def _noisy_linear_problem(size, floor, M=4):

@@ -19,7 +19,7 @@ equilibrates.  When the products of the G_j grow past 10⁸ the condensed
 system loses accuracy and the full block system is solved instead.
 
 :func:`newton` adds a backtracking line search on ‖r‖², a Levenberg–Marquardt
-fallback, a stall test, and chord steps that reuse a factorisation from an
+fallback, a stall test, a blow-up test (:data:`BLOWUP`), and chord steps that reuse a factorisation from an
 earlier mesh (after a refinement the solution moves only by the change of the
 discretisation error).  It returns a :class:`NewtonResult`; failures carry a
 reason, never an exception.
@@ -37,6 +37,9 @@ __all__ = ["NewtonResult", "Condensed", "newton", "residual", "assemble_jacobian
 CONDENSE_LIMIT = 1e8
 #: Relative singular-value cut of the truncated-SVD step.
 RCOND = 1e-12
+#: A residual this many times the nodes' size (1 + max abs V) means that the segments' integration blew up:
+#: Newton stops (see :func:`newton`).
+BLOWUP = 1e12
 
 
 @dataclass
@@ -139,7 +142,8 @@ def _full_step(J, r, V, Js=None):
     ``Js``, the same matrix in sparse form, is factorised by a sparse LU (SuperLU): the block
     bidiagonal system of M segments costs O(M n³) instead of the dense O(M³ n³).  The
     acceptance test is the same for either LU; a rejected step falls back to the dense
-    rank-revealing least squares.
+    rank-revealing least squares.  ``J`` may be a callable that builds the dense matrix: it is
+    then called only for that fallback (or when there is no ``Js``).
     """
     from scipy.linalg import lstsq
 
@@ -152,14 +156,16 @@ def _full_step(J, r, V, Js=None):
                 delta = spl.splu(Js).solve(-r)
                 Jd = Js
             else:
+                J = J() if callable(J) else J
                 delta = np.linalg.solve(J, -r)
                 Jd = J
         if np.all(np.isfinite(delta)):
             lin = float(np.linalg.norm(Jd @ delta + r))
             if lin <= 1e-10 * rn and np.max(np.abs(delta)) <= 1e6 * (1.0 + np.max(np.abs(V))):
-                return delta, J.shape[1], lin / rn
+                return delta, Jd.shape[1], lin / rn
     except (np.linalg.LinAlgError, RuntimeError):  # RuntimeError: SuperLU's "factor is exactly singular"
         pass
+    J = J() if callable(J) else J
     delta, _, rank, _ = lstsq(J, -r, cond=RCOND, lapack_driver="gelsy", check_finite=False)
     return delta, rank, float(np.linalg.norm(J @ delta + r)) / rn
 
@@ -285,16 +291,18 @@ class Condensed:
 
 
 def step(Jseg, r, V, n, M, S, E, D0=None):
-    """Newton step (δ, rank, unexplained, full Jacobian or None, condensed factorisation or None).
+    """Newton step (δ, rank, unexplained, condensed factorisation or None).
 
-    Condensed if that is stable, else the full block system.
+    Condensed if that is stable, else the full block system: sparse, and dense only for the
+    rank-revealing fallback (a dense 3072² Jacobian of the 6-link arm took 22 ms to assemble, a
+    sparse LU step fewer).
     """
     factor = Condensed(Jseg, n, M, S, E, D0)
     if factor.ok:
-        return (*factor.step(r, V), None, factor)
-    J = assemble_jacobian(Jseg, n, M, S, E, D0)
-    Js = sparse_jacobian(Jseg, n, M, S, E, D0) if J.shape[0] == J.shape[1] else None
-    return (*_full_step(J, r, V, Js), J, None)
+        return (*factor.step(r, V), factor)
+    rows = len(S) + (0 if D0 is None else np.shape(D0)[0]) + n * (M - 1) + len(E)
+    Js = sparse_jacobian(Jseg, n, M, S, E, D0) if rows == n * M else None
+    return (*_full_step(lambda: assemble_jacobian(Jseg, n, M, S, E, D0), r, V, Js), None)
 
 
 def _lm_solver(Js):
@@ -415,8 +423,15 @@ def _newton_loop(V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n
             return out
         rn, scaled = float(np.max(np.abs(r))), norm(r, V)
         out.V, out.residual = V, rn
+        if rn > BLOWUP * (1.0 + float(np.max(np.abs(V)))):
+            # The linearisation of a blown-up flow carries no information (its Jacobian spans 40 orders of
+            # magnitude), and its steps cost a dense least-squares solve each: a rigid sphere's Euler–Poisson
+            # form spent 40 of 48 s in such runs (residuals 1e15–1e251 at the start, none converged).
+            out.reason = (f"the integration of the segments blew up (residual {rn:.3g} for nodes of size "
+                          f"{float(np.max(np.abs(V))):.3g}): the seed is far from any extremal")
+            return out
         if scaled <= tol:
-            delta, _, _, _, factor = step(Jseg, r, V, n, M, S, E, D0)
+            delta, _, _, factor = step(Jseg, r, V, n, M, S, E, D0)
             out.factor = factor
             if polish and scaled > 1e-3 * tol and it < max_iter:
                 # One more Newton step: quadratic convergence takes the residual to round-off.
@@ -433,7 +448,7 @@ def _newton_loop(V, S, s_val, E, e_val, tol, max_iter, check_singular, polish, n
         if len(history) > 6 and rn > 0.5 * history[-5]:
             out.reason = f"Newton stalled at residual {rn:.3g} (a local minimum of the mismatch)"
             return out
-        delta, rank, unexplained, _, factor = step(Jseg, r, V, n, M, S, E, D0)
+        delta, rank, unexplained, factor = step(Jseg, r, V, n, M, S, E, D0)
         out.factor = factor
         r2 = float(r @ r)
         if it == 0 and check_singular and unexplained > 1e-6:
