@@ -443,6 +443,47 @@ def test_a_twin_of_a_failed_seed_is_not_refined_again(heis, monkeypatch):
     assert twin["strategy"].startswith("same collocation minimum as collocation 0") and not twin["ok"]
 
 
+def test_two_seeds_whose_finer_collocations_agree_run_newton_once(heis, monkeypatch):
+    """Two coarse seeds fail and their 4× finer collocations are one minimum (the 6-link arm: 3 of its 7):
+    the second finer seed stands for the first one's extremal and is not refined again.  It still counts
+    as a second seed that reached the extremal (no not-confirmed-minimum)."""
+    from dataclasses import replace
+
+    from bhutils.bvp import search, seeding
+
+    ex, cp = heis
+    real = seeding.collocation_seeds
+
+    def two_useless_seeds_one_finer_minimum(tp, count, **kw):
+        seeds, note = real(tp, 1, **kw)
+        finer = seeds[0].refine()
+        out = []
+        for i in (0, 1):
+            def refine(n=None, i=i):
+                return replace(finer, label=f"collocation {i} (4× finer)", index=i) if n is None else None
+
+            out.append(_useless(seeds[0], refine=refine, index=i, label=f"collocation {i}",
+                                X=np.full_like(seeds[0].X, 1e6 * (1 + i))))
+        return out, note
+
+    refined = []
+    real_refine = search.refine
+
+    def counting_refine(tp, seed, *a, **k):
+        refined.append(seed.label)
+        return real_refine(tp, seed, *a, **k)
+
+    monkeypatch.setattr(seeding, "collocation_seeds", two_useless_seeds_one_finer_minimum)
+    monkeypatch.setattr(seeding, "edge_probe_seeds", lambda tp, **kw: [])
+    monkeypatch.setattr(search, "refine", counting_refine)
+    sol = solve(cp, 1.0, ex.start, ex.end, starts=2)
+    assert sol.converged and abs(sol.cost - math.pi) <= 1e-8 * math.pi  # Newton's 1.6e-10 residual leaves 2.6e-9
+    assert refined == ["collocation 0", "collocation 0 (4× finer)", "collocation 1"]
+    twin = next(a for a in sol.info["attempts"] if a["seed"] == "collocation 1 (4× finer)")
+    assert twin["strategy"] == "same collocation minimum as collocation 0 (4× finer)" and not twin["ok"]
+    assert "not-confirmed-minimum" not in sol.flags
+
+
 def test_cheaper_seed_flag_judges_a_seed_by_its_finest_collocation(heis, monkeypatch):
     """A coarse collocation cost far below the extremal its finer collocation leads to is the coarse grid's
     error, not a cheaper minimum: no cheaper-seed-unresolved flag (before: judged by the coarse cost)."""
@@ -565,6 +606,43 @@ def test_an_edge_probe_that_stays_at_the_edge_is_never_a_newton_start(heis, monk
     assert sol.info["cheaper_seeds"] == [{"seed": "edge probe 0 (4× finer)", "cost": pytest.approx(0.5 * sol.cost,
                                                                                                  rel=1e-3),
                                           "where": "chart's edge"}]
+
+
+def test_an_edge_seed_more_than_ten_times_the_best_extremal_gets_no_finer_collocation(heis, monkeypatch):
+    """Once an extremal is known, an edge seed far costlier than it gets no finer collocation: a probe at
+    8 times the extremal's cost is refined (its finer collocation, at half of it, flags the extremal), one
+    at 12 times is recorded without a finer collocation (search.EDGE_MARGIN)."""
+    from dataclasses import replace
+
+    from bhutils.bvp import search, seeding
+
+    assert search.EDGE_MARGIN == 9.0
+    ex, cp = heis
+    real = seeding.collocation_seeds
+    finer_made = []
+
+    def two_edge_probes(tp, **kw):
+        s0 = real(tp, 1, intervals=kw["intervals"], tol=kw["tol"], seed=kw["seed"])[0][0]
+        probes = []
+        for j, factor in enumerate((8.0, 12.0)):
+            def refine(finer=None, j=j):
+                finer_made.append(j)
+                return replace(s0.refine(finer), label=f"edge probe {j} (4× finer)", boundary=True,
+                               cost=0.5 * s0.cost, index=seeding.EDGE_PROBE_INDEX + j)
+
+            probes.append(replace(s0, label=f"edge probe {j}", index=seeding.EDGE_PROBE_INDEX + j, refine=refine,
+                                  boundary=True, cost=factor * s0.cost))
+        return probes
+
+    monkeypatch.setattr(seeding, "edge_probe_seeds", two_edge_probes)
+    with pytest.warns(UserWarning, match="cheaper-at-singularity"):
+        sol = solve(cp, 1.0, ex.start, ex.end, starts=1)
+    assert sol.converged and abs(sol.cost - math.pi) <= 1e-9 * math.pi
+    assert finer_made == [0]
+    costly = [a for a in sol.info["attempts"] if a["seed"] == "edge probe 1"]
+    assert costly and costly[0]["strategy"].startswith("not refined: its collocation minimum")
+    assert "exceeds the best extremal" in costly[0]["strategy"]
+    assert [c["seed"] for c in sol.info["cheaper_seeds"]] == ["edge probe 0 (4× finer)"]
 
 
 @pytest.mark.parametrize("name", ["heisenberg", "vertical_disc", "falling_disc"])

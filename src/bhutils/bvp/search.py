@@ -11,7 +11,9 @@
    grid of the direct cross-check and then the random seed of the same index
    with endpoint continuation (the slow steps, spent only when no extremal is
    known or the failed seed was cheaper than the best one).  A
-   seed that reproduces an earlier collocation minimum is not refined again,
+   seed that reproduces an earlier collocation minimum is not refined again
+   (nor a finer collocation that reproduces the one an earlier Newton run
+   started from: it stands for that run's extremal or failure),
    and a collocation seed whose Newton run converges to an extremal more than
    5 % costlier than the seed itself (Newton left its basin) is refined once
    more from its 4× finer collocation, the cheaper extremal kept;
@@ -22,7 +24,8 @@
    chart's edge (det Ψ = 0 or a pole of Ψ or Φ, where the necessary
    conditions break down) comes after every interior seed.  Once an extremal
    is known, and for an edge probe always, only its 4× finer collocation is
-   made: if that leaves the edge,
+   made (none for one that costs more than ten times the best extremal,
+   :data:`EDGE_MARGIN`): if that leaves the edge,
    it is refined as an interior seed; if not, its cost is kept for the flags
    and Newton is not tried (it cannot converge to a motion on that edge).
 2. **Verify** (:meth:`Search.result`).  Converged attempts are verified
@@ -61,6 +64,14 @@ __all__ = ["Search", "plan", "flag_cheaper_edge"]
 
 #: A collocation seed costlier than the best extremal by more than this (or the observed error) is not refined.
 SKIP_MARGIN = 0.10
+#: A collocation seed on the chart's edge costlier than the best extremal by more than this (or the skip margin;
+#: relative) gets no finer collocation.  An edge seed's coarse cost says little: on a rigid body's moved end
+#: point (2026-12-18) one at 320.8 left the edge on 12 intervals and led to the extremal 51.525, 6.2 times less;
+#: on the sweep's draws the finer ones cost 0.82–1.2 times the coarse ones (the falling disc's probes
+#: 11.5 → 9.7, the car's 1.54 → 1.31 times the extremal).  The seeds above ten times the extremal were the rigid
+#: bodies' at the gimbal edge, 450–950 times it, whose 12-interval collocations took 0.4 s each (of a 1.4 s solve)
+#: to reach 1100–2300 times it.
+EDGE_MARGIN = 9.0
 #: A reseeded search refines only the seeds cheaper than its bar by more than this (relative).
 BAR_MARGIN = 1e-4
 #: A failed seed of a reseeded search this much below its bar (relative) flags the earlier extremal.
@@ -158,6 +169,14 @@ def flag_cheaper_edge(sol, *sources) -> None:
 _TWIN = "same collocation minimum as"
 
 
+def _twin_attempt(seed, twin, label: str, escalations=()) -> Attempt:
+    """The attempt recorded for ``seed``, which repeats the collocation minimum of ``twin``'s seed (``label``):
+    not refined, with the earlier attempt's outcome (its cost if it converged, else its failure)."""
+    return Attempt(seed=seed, V=twin.V, M=twin.M, K=twin.K, ok=False, cost=twin.cost if twin.ok else float("nan"),
+                   reason="" if twin.ok else f"as {label}: {twin.reason}", strategy=f"{_TWIN} {label}",
+                   escalations=list(escalations))
+
+
 def _is_twin(att) -> bool:
     """The attempt stands for a seed that repeated an earlier one (:meth:`Search._twin`), not refined itself."""
     return att.strategy.startswith(_TWIN)
@@ -218,13 +237,19 @@ class Search:
         twin = self._twin(seed)
         if twin is not None:
             # Refining it again would repeat the earlier attempt: the same extremal, or the same failure.
-            self.attempts.append(Attempt(seed=seed, V=twin.V, M=twin.M, K=twin.K, ok=False,
-                                         cost=twin.cost if twin.ok else float("nan"),
-                                         reason="" if twin.ok else f"as {twin.source.label}: {twin.reason}",
-                                         strategy=f"{_TWIN} {twin.source.label}"))
+            self.attempts.append(_twin_attempt(seed, twin, twin.source.label))
             self._report(None, "same collocation minimum as an earlier seed")
             return None
         best = self._best_cost()
+        if seed.boundary and seed.kind == "collocation" and seed.cost is not None and best is not None and \
+                seed.cost > best * (1 + max(EDGE_MARGIN, self._margin)) + 1e-12:
+            # Far costlier than the best extremal, its finer collocation is all but sure to be costlier too (then it
+            # neither leads to a cheaper extremal nor flags the best one), and it is slow where the NLP presses
+            # against the edge (see EDGE_MARGIN).
+            return self._skip(seed, f"its collocation minimum ({seed.cost:.6g}) presses against the chart's edge and "
+                                    f"exceeds the best extremal {best:.6g} by more than "
+                                    f"{100 * max(EDGE_MARGIN, self._margin):.0f} %",
+                              "costlier collocation minimum at the chart's edge")
         if seed.boundary and (best is not None or seed.index >= seeding.EDGE_PROBE_INDEX):
             # A coarse cost at the edge is a poor estimate either way (7.54 for a 6.15 motion of the
             # falling disc); the 4× finer collocation says whether the seed stays there and what it costs.
@@ -265,11 +290,19 @@ class Search:
             att = self._refine(again, use_continuation, rng, att)
             att.strategy = "perturbed seed after a singular start; " + att.strategy
         edge = seed.boundary
+        twin = None
         if not att.ok and seed.refine is not None:
             finer = seed.refine()
             if finer is not None:
                 edge = edge or finer.boundary
-                att = self._refine(finer, False, rng, att)
+                twin = self._twin(finer, ran=True)
+                if twin is None:
+                    att = self._refine(finer, False, rng, att)
+                else:
+                    # Two coarse minima whose finer collocations agree: Newton would repeat the earlier run
+                    # (the 6-link arm: 3 of its 7 finer seeds, 2.3 s each on 128 segments).
+                    att = _twin_attempt(finer, twin, twin.seed.label,
+                                        escalations=att.escalations + [f"{att.seed.label}: {att.reason}"])
         elif att.ok and seed.refine is not None and _costlier_than_seed(att.cost, seed):
             # Newton left the seed's basin: the coarse minimum (the car's 5.513, whose motion costs 5.482)
             # led to a costlier extremal (6.060).  Its 4× finer collocation is closer to its own extremal.
@@ -283,6 +316,10 @@ class Search:
                                                                   if again.ok else again.reason))
         att.origin, att.edge = seed, edge
         self._memo[key] = (replace(att, escalations=list(att.escalations)), rng)  # before verification acts on it
+        if twin is not None and twin.ok:
+            self.attempts.append(att)  # it stands for an extremal already found: nothing to escalate
+            self._report(None, "same finer collocation minimum as an earlier seed")
+            return None
         return self._record(att, seed, rng)
 
     def _skip(self, seed, why: str, short: str, finest=None) -> None:
@@ -393,19 +430,21 @@ class Search:
         costs = [a.cost for a in self.attempts if a.ok]
         return min(costs) if costs else None
 
-    def _twin(self, seed):
+    def _twin(self, seed, ran: bool = False):
         """An earlier attempt (converged or failed) from the same collocation minimum, if any.
 
         The same minimum means the same motion: the coordinates agree to 1e-3 and the costs
         to 1e-4, both well inside what the coarse NLP's tolerance leaves between two starts
         that converge to one minimum.  The other states (u, μ) are recovered from finite
-        differences and are noisier, so they are not compared.
+        differences and are noisier, so they are not compared.  Compared with the seed each
+        attempt came from, or (``ran``: a finer collocation made after a seed failed) with the
+        seed its Newton run started from.
         """
         if seed.kind != "collocation" or seed.cost is None:
             return None
         rows = seeding.coordinate_rows(self.tp)
         for a in self.attempts:
-            s = a.source
+            s = a.seed if ran else a.source
             if getattr(s, "kind", None) == "collocation" and s.cost is not None and a.M > 0 and \
                     not _is_twin(a) and \
                     abs(s.cost - seed.cost) <= 1e-4 * (1 + abs(seed.cost)) and s.X.shape == seed.X.shape and \
@@ -590,7 +629,7 @@ class Search:
             # the extremal found before is not the minimum (the driver flags it).
             best.info["unresolved_below_bar"] = sorted(
                 a.source.cost for a in self.attempts
-                if not a.ok and a.M > 0 and not a.edge and a.source.kind == "collocation" and
+                if not a.ok and a.M > 0 and not a.edge and not _is_twin(a) and a.source.kind == "collocation" and
                 a.source.cost is not None and a.source.cost < self.bar * (1 - UNRESOLVED_MARGIN))
         best.info.update(seeds=len(self.attempts), converged_seeds=len(good), singular_starts=self.singular,
                          attempts=[a.log() for a in self.attempts],
