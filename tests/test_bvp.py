@@ -482,6 +482,22 @@ def test_two_seeds_whose_finer_collocations_agree_run_newton_once(heis, monkeypa
     twin = next(a for a in sol.info["attempts"] if a["seed"] == "collocation 1 (4× finer)")
     assert twin["strategy"] == "same collocation minimum as collocation 0 (4× finer)" and not twin["ok"]
     assert "not-confirmed-minimum" not in sol.flags
+    # A later search of the same call (the widening repeats the first seeds) takes both from the memo, and
+    # escalates neither: the twin stands for the extremal.
+    from bhutils.bvp.model import TwoPoint
+    from bhutils.bvp.options import SolveOptions
+
+    tp = TwoPoint.build(cp, 1.0, ex.start, ex.end)
+    opts = SolveOptions.from_call(None, method="indirect", starts=2)
+    memo, escalated = {}, []
+    monkeypatch.setattr(search.Search, "_escalate", lambda self, i: escalated.append(i))
+    for _ in range(2):
+        refined.clear()
+        s_ = search.Search(tp, opts, memo)
+        s_.refine_all(search.plan(tp, None, opts)[0])
+    assert refined == [] and escalated == []
+    assert [a.strategy for a in s_.attempts] == ["Newton from the seed",
+                                                  "same collocation minimum as collocation 0 (4× finer)"]
 
 
 def test_cheaper_seed_flag_judges_a_seed_by_its_finest_collocation(heis, monkeypatch):

@@ -19,9 +19,9 @@ equilibrates.  When the products of the G_j grow past 10⁸ the condensed
 system loses accuracy and the full block system is solved instead.
 
 :func:`newton` adds a backtracking line search on ‖r‖², a Levenberg–Marquardt
-fallback, a stall test, a blow-up test (:data:`BLOWUP`), and chord steps that reuse a factorisation from an
-earlier mesh (after a refinement the solution moves only by the change of the
-discretisation error).  It returns a :class:`NewtonResult`; failures carry a
+fallback, a stall test, a blow-up test (:data:`BLOWUP`), and chord steps that
+reuse a factorisation from an earlier mesh (after a refinement the solution
+moves only by the change of the discretisation error).  It returns a :class:`NewtonResult`; failures carry a
 reason, never an exception.
 """
 

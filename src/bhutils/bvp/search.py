@@ -274,7 +274,10 @@ class Search:
         key = self._key(seed, use_continuation)
         if key in self._memo:
             att, rng = self._memo[key]
-            return self._record(replace(att, escalations=list(att.escalations)), seed, rng)
+            att = replace(att, escalations=list(att.escalations))
+            if _is_twin(att) and np.isfinite(att.cost):
+                return self._record_twin(att)
+            return self._record(att, seed, rng)
         rng = np.random.default_rng([opts.seed, 101, seed.index])
         att = self._refine(seed, use_continuation, rng)
         if att.singular:
@@ -317,10 +320,13 @@ class Search:
         att.origin, att.edge = seed, edge
         self._memo[key] = (replace(att, escalations=list(att.escalations)), rng)  # before verification acts on it
         if twin is not None and twin.ok:
-            self.attempts.append(att)  # it stands for an extremal already found: nothing to escalate
-            self._report(None, "same finer collocation minimum as an earlier seed")
-            return None
+            return self._record_twin(att)
         return self._record(att, seed, rng)
+
+    def _record_twin(self, att) -> None:
+        """Record the twin of a converged attempt: it stands for an extremal already found, nothing to escalate."""
+        self.attempts.append(att)
+        self._report(None, "same finer collocation minimum as an earlier seed")
 
     def _skip(self, seed, why: str, short: str, finest=None) -> None:
         """Record a seed that is not refined, and why (``finest``: its finer collocation, if one was made)."""
