@@ -25,6 +25,21 @@ def heis():
     return ex, compile(kinematic_optimal_control(ex.basis, ex.cost))
 
 
+@pytest.fixture
+def refined(monkeypatch):
+    """The labels of the seeds that the search takes through ``refine`` (Newton), in order."""
+    from bhutils.bvp import search
+
+    labels, real = [], search.refine
+
+    def recording_refine(tp, seed, *a, **k):
+        labels.append(seed.label)
+        return real(tp, seed, *a, **k)
+
+    monkeypatch.setattr(search, "refine", recording_refine)
+    return labels
+
+
 @pytest.fixture(scope="module")
 def heis_solution(heis):
     ex, cp = heis
@@ -414,10 +429,10 @@ def test_a_failed_seed_escalates_to_the_fine_collocation_before_random_continuat
     assert sol.info["attempts"][0]["seed"] == f"collocation 0 ({seeding.FINE_INTERVALS} intervals)"
 
 
-def test_a_twin_of_a_failed_seed_is_not_refined_again(heis, monkeypatch):
+def test_a_twin_of_a_failed_seed_is_not_refined_again(heis, monkeypatch, refined):
     """Two starts that reach the same collocation minimum: when the first fails, the second would fail the
     same way, so it is recorded as its twin instead of being refined (and escalated) again."""
-    from bhutils.bvp import search, seeding
+    from bhutils.bvp import seeding
 
     ex, cp = heis
     real = seeding.collocation_seeds
@@ -428,22 +443,14 @@ def test_a_twin_of_a_failed_seed_is_not_refined_again(heis, monkeypatch):
         twin = _useless(seeds[0], refine=None, index=1, label="collocation 1")
         return [s0, twin], note
 
-    refined = []
-    real_refine = search.refine
-
-    def counting_refine(tp, seed, *a, **k):
-        refined.append(seed.label)
-        return real_refine(tp, seed, *a, **k)
-
     monkeypatch.setattr(seeding, "collocation_seeds", two_equal_useless_seeds)
-    monkeypatch.setattr(search, "refine", counting_refine)
     sol = solve(cp, 1.0, ex.start, ex.end, starts=2, max_segments=16, raise_on_failure=False)
     assert "collocation 1" not in refined and "collocation 0" in refined
     twin = sol.info["attempts"][1]
     assert twin["strategy"].startswith("same collocation minimum as collocation 0") and not twin["ok"]
 
 
-def test_two_seeds_whose_finer_collocations_agree_run_newton_once(heis, monkeypatch):
+def test_two_seeds_whose_finer_collocations_agree_run_newton_once(heis, monkeypatch, refined):
     """Two coarse seeds fail and their 4× finer collocations are one minimum (the 6-link arm: 3 of its 7):
     the second finer seed stands for the first one's extremal and is not refined again.  It still counts
     as a second seed that reached the extremal (no not-confirmed-minimum)."""
@@ -466,16 +473,8 @@ def test_two_seeds_whose_finer_collocations_agree_run_newton_once(heis, monkeypa
                                 X=np.full_like(seeds[0].X, 1e6 * (1 + i))))
         return out, note
 
-    refined = []
-    real_refine = search.refine
-
-    def counting_refine(tp, seed, *a, **k):
-        refined.append(seed.label)
-        return real_refine(tp, seed, *a, **k)
-
     monkeypatch.setattr(seeding, "collocation_seeds", two_useless_seeds_one_finer_minimum)
     monkeypatch.setattr(seeding, "edge_probe_seeds", lambda tp, **kw: [])
-    monkeypatch.setattr(search, "refine", counting_refine)
     sol = solve(cp, 1.0, ex.start, ex.end, starts=2)
     assert sol.converged and abs(sol.cost - math.pi) <= 1e-8 * math.pi  # Newton's 1.6e-10 residual leaves 2.6e-9
     assert refined == ["collocation 0", "collocation 0 (4× finer)", "collocation 1"]
@@ -573,16 +572,15 @@ def test_an_edge_seed_is_judged_by_its_finer_collocation(heis, monkeypatch):
     assert sol.info["attempts"][1]["strategy"].startswith("not refined")
 
 
-def test_an_edge_probe_that_stays_at_the_edge_is_never_a_newton_start(heis, monkeypatch):
+def test_an_edge_probe_that_stays_at_the_edge_is_never_a_newton_start(heis, monkeypatch, refined):
     """Even while no extremal is known (the multistart's seed failed first), a probe whose 4× finer
     collocation still presses against the chart's edge is kept as evidence, not refined by Newton."""
     from dataclasses import replace
 
-    from bhutils.bvp import search, seeding
+    from bhutils.bvp import seeding
 
     ex, cp = heis
     real = seeding.collocation_seeds
-    refined = []
 
     def one_useless_seed(tp, count, **kw):
         seeds, note = real(tp, 1, **kw)
@@ -603,15 +601,8 @@ def test_an_edge_probe_that_stays_at_the_edge_is_never_a_newton_start(heis, monk
 
         return [replace(s0, label="edge probe 0", index=seeding.EDGE_PROBE_INDEX, refine=refine, boundary=True)]
 
-    real_refine = search.refine
-
-    def recording_refine(tp, seed, *a, **k):
-        refined.append(seed.label)
-        return real_refine(tp, seed, *a, **k)
-
     monkeypatch.setattr(seeding, "collocation_seeds", one_useless_seed)
     monkeypatch.setattr(seeding, "edge_probe_seeds", one_edge_probe)
-    monkeypatch.setattr(search, "refine", recording_refine)
     with pytest.warns(UserWarning, match="cheaper-at-singularity"):
         sol = solve(cp, 1.0, ex.start, ex.end, starts=1, max_segments=32)
     assert sol.converged and abs(sol.cost - math.pi) <= 1e-9 * math.pi  # the multistart seed's escalation

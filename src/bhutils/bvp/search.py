@@ -182,6 +182,11 @@ def _is_twin(att) -> bool:
     return att.strategy.startswith(_TWIN)
 
 
+def _twin_of_extremal(att) -> bool:
+    """A twin of a converged attempt: it stands for an extremal already found, and is never escalated."""
+    return _is_twin(att) and np.isfinite(att.cost)
+
+
 class Search:
     """The attempts and verified extremals of one two-point problem ``tp`` under ``opts``."""
 
@@ -237,9 +242,7 @@ class Search:
         twin = self._twin(seed)
         if twin is not None:
             # Refining it again would repeat the earlier attempt: the same extremal, or the same failure.
-            self.attempts.append(_twin_attempt(seed, twin, twin.source.label))
-            self._report(None, "same collocation minimum as an earlier seed")
-            return None
+            return self._record_twin(_twin_attempt(seed, twin, twin.source.label))
         best = self._best_cost()
         if seed.boundary and seed.kind == "collocation" and seed.cost is not None and best is not None and \
                 seed.cost > best * (1 + max(EDGE_MARGIN, self._margin)) + 1e-12:
@@ -275,9 +278,7 @@ class Search:
         if key in self._memo:
             att, rng = self._memo[key]
             att = replace(att, escalations=list(att.escalations))
-            if _is_twin(att) and np.isfinite(att.cost):
-                return self._record_twin(att)
-            return self._record(att, seed, rng)
+            return self._record_twin(att) if _twin_of_extremal(att) else self._record(att, seed, rng)
         rng = np.random.default_rng([opts.seed, 101, seed.index])
         att = self._refine(seed, use_continuation, rng)
         if att.singular:
@@ -293,7 +294,6 @@ class Search:
             att = self._refine(again, use_continuation, rng, att)
             att.strategy = "perturbed seed after a singular start; " + att.strategy
         edge = seed.boundary
-        twin = None
         if not att.ok and seed.refine is not None:
             finer = seed.refine()
             if finer is not None:
@@ -319,14 +319,12 @@ class Search:
                                                                   if again.ok else again.reason))
         att.origin, att.edge = seed, edge
         self._memo[key] = (replace(att, escalations=list(att.escalations)), rng)  # before verification acts on it
-        if twin is not None and twin.ok:
-            return self._record_twin(att)
-        return self._record(att, seed, rng)
+        return self._record_twin(att) if _twin_of_extremal(att) else self._record(att, seed, rng)
 
     def _record_twin(self, att) -> None:
-        """Record the twin of a converged attempt: it stands for an extremal already found, nothing to escalate."""
+        """Record a twin attempt without escalating it (a seed twin, or the finer twin of a converged attempt)."""
         self.attempts.append(att)
-        self._report(None, "same finer collocation minimum as an earlier seed")
+        self._report(None, "same collocation minimum as an earlier seed")
 
     def _skip(self, seed, why: str, short: str, finest=None) -> None:
         """Record a seed that is not refined, and why (``finest``: its finer collocation, if one was made)."""
