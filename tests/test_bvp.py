@@ -1264,3 +1264,29 @@ def test_more_starts_never_return_a_costlier_extremal():
     costs = [solve(S, ex.T, ex.start, end, starts=k).cost for k in range(1, 7)]
     assert all(b <= a * (1 + 1e-9) for a, b in zip(costs, costs[1:])), costs
     assert costs[-1] == pytest.approx(109.54980670598951, rel=1e-9) and costs[0] > costs[-1] * 1.2
+
+
+def test_a_later_search_on_the_same_grid_solves_only_the_starts_it_has_not_seen(heis, monkeypatch):
+    """The call's memo keeps each collocation start: the widening's first starts are not solved again."""
+    from bhutils import direct
+    from bhutils.bvp import seeding
+    from bhutils.bvp.model import TwoPoint
+
+    ex, cp = heis
+    tp = TwoPoint.build(cp, 1.0, ex.start, {**ex.end, **{c: 0.3 + v for c, v in ex.end.items()}})
+    real, firsts = direct.collocation_starts, []
+
+    def counted(*a, **kw):
+        firsts.append((kw["first"], kw["starts"], kw["mirror"]))
+        return real(*a, **kw)
+
+    monkeypatch.setattr(direct, "collocation_starts", counted)
+    kw = dict(intervals=3, tol=1e-2, seed=0, mirror=True, details=True, max_iter=seeding.SEED_MAX_ITER)
+    memo: dict = {}
+    few = seeding.collocate(tp, starts=2, memo=memo, **kw)
+    more = seeding.collocate(tp, starts=4, memo=memo, **kw)
+    assert firsts == [(0, 2, True), (2, 4, False)]  # starts 2 and 3 only; the mirror image was kept too
+    assert more[:2] == few[:2] and more[-1] is few[-1] and len(more) == 5
+    fresh = seeding.collocate(tp, starts=4, **kw)  # no memo: every start again, to the same minima
+    assert [None if s is None else s.attempt_cost for s in fresh] == \
+        [None if s is None else s.attempt_cost for s in more]

@@ -206,3 +206,30 @@ def test_a_library_planted_by_someone_else_is_not_loaded(cache):
     again = _child(cache)
     assert "PLANTED" not in again.stdout and again.returncode == 0 and "rebuilt" in again.stdout, \
         (first.stdout, again.stdout, again.stderr[-500:])
+
+
+def test_threads_call_one_compiled_function_at_once(cache):
+    """Each thread has buffers of its own: concurrent calls do not mix their inputs or outputs."""
+    import threading
+
+    F, _ = _functions()
+    nF = native.native(F)
+    assert nF.backend == "native"
+    rng = np.random.default_rng(3)
+    inputs = [(rng.standard_normal(3), rng.standard_normal(2)) for _ in range(4)]
+    expected = [np.array(F(x, p)[0]).ravel() for x, p in inputs]
+    wrong = []
+
+    def work(j):
+        x, p = inputs[j]
+        for _ in range(3000):
+            if not np.array_equal(nF(x, p)[0].ravel(), expected[j]):
+                wrong.append(j)
+                return
+
+    threads = [threading.Thread(target=work, args=(j,)) for j in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert wrong == []

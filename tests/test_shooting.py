@@ -234,3 +234,51 @@ def test_the_first_mesh_follows_the_sensitivity_of_a_segment(coupling, max_segme
     if lin is not None:
         V, xe, J = lin
         assert V.shape == (2, 16) and J.shape == (2, 32) and np.allclose(xe, propagate(V, None, 1 / 32, 2)[0])
+
+
+@pytest.mark.parametrize("M", [16, 37, 128])
+def test_segments_shared_among_threads_give_the_one_thread_result_exactly(body, M, monkeypatch):
+    """The blocks of segments that threads advance are computed by the same code: bit for bit the same."""
+    from bhutils import shooting
+
+    monkeypatch.setenv("BHUTILS_THREADS", "3")
+    shared = shooting.SegmentKernels(body.model, M)
+    if shared.backend != "native":
+        pytest.skip("the virtual machine holds the GIL: no threads")
+    assert len(shared._parts) == 3
+    covered = sorted(i + j for part in shared._parts for _, i, C in part for j in range(C))
+    assert covered == list(range(M))  # the blocks cover every segment once
+    shared._shared = [True, True]
+    monkeypatch.setenv("BHUTILS_THREADS", "1")
+    alone = shooting.SegmentKernels(body.model, M)
+    assert len(alone._parts) == 1 and alone._shared == [False, False]
+    V = _nodes(body, M, seed=M)
+    for jac in (False, True):
+        a = alone.propagate(V, body.p, 0.01, 3, jac=jac)
+        b = shared.propagate(V, body.p, 0.01, 3, jac=jac)
+        assert all((x is None and y is None) or np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def test_a_slow_step_is_shared_and_a_fast_one_is_not(body, monkeypatch):
+    from bhutils import shooting
+
+    monkeypatch.setenv("BHUTILS_THREADS", "2")
+    k = shooting.SegmentKernels(body.model, 32)
+    if k.backend != "native":
+        pytest.skip("the virtual machine holds the GIL: no threads")
+    assert k._shared == [None, None]  # undecided until the first, timed, call
+    V = _nodes(body, 32)
+    monkeypatch.setattr(shooting, "PARALLEL_MIN_TIME", 0.0)
+    k.step(V, body.p, 0.01)
+    monkeypatch.setattr(shooting, "PARALLEL_MIN_TIME", 1e3)
+    k.stepjac(V, np.tile(np.eye(body.n), (1, 32)), body.p, 0.01)
+    assert k._shared == [True, False]
+
+
+@pytest.mark.parametrize("value", ["0", "-2", "two"])
+def test_a_bad_thread_count_is_named(value, monkeypatch):
+    from bhutils import shooting
+
+    monkeypatch.setenv("BHUTILS_THREADS", value)
+    with pytest.raises(ValueError, match="BHUTILS_THREADS must be a positive integer"):
+        shooting.segment_threads()

@@ -1138,13 +1138,15 @@ def _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, b
     return tr
 
 
-def _run_starts(tr, starts: int, guess, seed: int, perturbation: float, progress=None, mirror: bool = False) -> list:
+def _run_starts(tr, starts: int, guess, seed: int, perturbation: float, progress=None, mirror: bool = False,
+                first: int = 0) -> list:
     """IPOPT from ``starts`` guesses: (result, stats, seconds) per start.
 
     Start i's guess depends only on ``seed`` and i (never on ``starts``), so
     the starts of k are the first k of those of k + 1.  With ``mirror`` (and no
     user guess) one more start follows: start 0's mirror image, the same small
-    bump with its sign reversed.
+    bump with its sign reversed.  ``first`` > 0 leaves out the starts before it
+    (a caller that has their results already).
     """
     guesses = list(guess) if isinstance(guess, list) else ([] if guess is None else [guess])
     n = max(starts, len(guesses))
@@ -1153,7 +1155,7 @@ def _run_starts(tr, starts: int, guess, seed: int, perturbation: float, progress
     with_mirror = bool(mirror and not guesses and starts >= 1)
     total = n + with_mirror
     attempts = []
-    for i in range(total):
+    for i in range(min(first, n), total):
         # Each guess is made just before its start (500 starts must not wait for 500 guesses).
         if i == n:
             v0 = _start_guess(tr, seed, 0, perturbation, sign=-1.0)
@@ -1175,7 +1177,7 @@ def _start_guess(tr, seed: int, i: int, perturbation: float, sign: float = 1.0):
 
 def collocation_starts(problem, T, start, end, *, parameters=None, intervals: int = 3, tol: float = 1e-2,
                        starts: int = 1, seed: int = 0, guess=None, degree: int = 3, max_iter: int = 3000,
-                       chart: bool = False, mirror: bool = False, details: bool = False) -> list:
+                       chart: bool = False, mirror: bool = False, details: bool = False, first: int = 0) -> list:
     """One lightweight Solution per start of a collocation multistart (None where IPOPT failed).
 
     The seeding stage of the indirect solver uses this: it wants every start's
@@ -1188,14 +1190,15 @@ def collocation_starts(problem, T, start, end, *, parameters=None, intervals: in
     and ``info["chart_crossed"]`` says whether the polynomial crosses an edge between the
     collocation points (:meth:`_Transcription.chart_crossed`).  With ``mirror`` (and no
     ``guess``) the list has one more entry, last: the start from start 0's mirror image
-    (its small bump reversed, see :func:`_run_starts`).
+    (its small bump reversed, see :func:`_run_starts`).  ``first`` leaves out the starts before
+    it: the list then begins with start ``first`` (a start's result does not depend on the others).
     """
     prob, Tf, x0, xT, values = _prepare(problem, T, start, end, parameters, None, None, None)
     tr = _transcription(prob, values, Tf, x0, xT, intervals, degree, tol, max_iter, None, None, chart)
     out = []
     with tr.lock:
         tr.set_endpoints(x0, xT)
-        for res, st, el in _run_starts(tr, starts, guess, seed, 0.1, mirror=mirror):
+        for res, st, el in _run_starts(tr, starts, guess, seed, 0.1, mirror=mirror, first=first):
             if not st.get("success", False):
                 out.append(None)
                 continue

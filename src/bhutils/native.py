@@ -52,12 +52,33 @@ _CFLAGS = ("-shared", "-fPIC")
 #: -Og 12 s, -O1 21 s, -O2 minutes; its RK8 step with transition matrices runs 4× faster at -Og
 #: than at -O0 and as fast as at -O1.
 _OPT_LEVELS = ((300_000, "-O2"), (4_000_000, "-Og"), (float("inf"), "-O0"))
+#: GCC's register allocator splits a function into regions by its loops; CasADi's long straight-line
+#: functions have none worth the work.  One region: the 6-link arm's library compiled in a median 7.3 s
+#: instead of 9.4 s (6 runs each, GCC 12), and its RK8 step ran as fast.
+_GCC_EXTRA = {"-Og": ("-fira-region=one",)}
 
 
 def _cflags(source: str) -> tuple[str, ...]:
-    """The compiler flags for one generated source: :data:`_CFLAGS` and the level of :data:`_OPT_LEVELS`."""
+    """The compiler flags for one generated source: the level of :data:`_OPT_LEVELS`, :data:`_CFLAGS`,
+    and for GCC the flags of :data:`_GCC_EXTRA`."""
     level = next(o for limit, o in _OPT_LEVELS if len(source) <= limit)
-    return (level, *_CFLAGS)
+    return (level, *_CFLAGS, *(_GCC_EXTRA.get(level, ()) if _is_gcc() else ()))
+
+
+_GCC: dict = {}
+
+
+def _is_gcc() -> bool:
+    """Whether ``$CC`` is GCC (asked once per compiler command): other compilers may refuse GCC's flags."""
+    cc = tuple(_compiler())
+    if cc not in _GCC:
+        try:
+            proc = subprocess.run([*cc, "--version"], capture_output=True, text=True, timeout=30)
+            text = proc.stdout + proc.stderr
+            _GCC[cc] = proc.returncode == 0 and "Free Software Foundation" in text and "clang" not in text.lower()
+        except (OSError, subprocess.SubprocessError):
+            _GCC[cc] = False
+    return _GCC[cc]
 
 
 def _private(d: str) -> str | None:
@@ -177,10 +198,7 @@ class NativeFunction:
         self.n_in, self.n_out = fn.n_in(), fn.n_out()
         self._in_shape = [fn.size_in(i) for i in range(self.n_in)]
         self._out_shape = [fn.size_out(i) for i in range(self.n_out)]
-        self._ibuf, self._obuf, self._keep, self._ptrs = self._buffers()
-        # Column-major views: CasADi stores matrices by columns, NumPy assigns through the view.
-        self._iview = [b.reshape(s, order="F") for b, s in zip(self._ibuf, self._in_shape)]
-        self._oview = [b.reshape(s, order="F") for b, s in zip(self._obuf, self._out_shape)]
+        self._local = threading.local()
 
     def _buffers(self):
         """Input and output buffers, work arrays and the argument tuple of one calling context.
@@ -198,36 +216,52 @@ class NativeFunction:
         ptrs = (ctypes.addressof(arg), ctypes.addressof(res), iw.ctypes.data, w.ctypes.data, 0)
         return ibuf, obuf, (ibuf, obuf, arg, res, iw, w), ptrs
 
-    def _load(self, i: int, a) -> None:
+    def _context(self):
+        """This thread's calling context: (input buffers, input views, output views, pointers).
+
+        Each thread gets buffers of its own, made at its first call, so that threads call one
+        compiled function at the same time without a lock: the generated code keeps no state
+        of its own (no static data, ``with_mem`` off), and ctypes releases the GIL during
+        the call, so threads run the kernels on several cores (the shooting segments do).
+        """
+        ctx = getattr(self._local, "ctx", None)
+        if ctx is None:
+            ibuf, obuf, keep, ptrs = self._buffers()
+            # Column-major views: CasADi stores matrices by columns, NumPy assigns through the view.
+            iview = [b.reshape(s, order="F") for b, s in zip(ibuf, self._in_shape)]
+            oview = [b.reshape(s, order="F") for b, s in zip(obuf, self._out_shape)]
+            ctx = self._local.ctx = (ibuf, iview, oview, ptrs, keep)
+        return ctx
+
+    def _load(self, ibuf, i: int, a) -> None:
         """Copy input i into its buffer (the cases :meth:`__call__` does not take inline)."""
-        view = self._iview[i]
-        if type(a) is np.ndarray and a.ndim == 1 and a.shape[0] == self._ibuf[i].shape[0]:
-            self._ibuf[i][:] = a
+        if type(a) is np.ndarray and a.ndim == 1 and a.shape[0] == ibuf[i].shape[0]:
+            ibuf[i][:] = a
             return
         a = np.asarray(a, dtype=float)
-        buf = self._ibuf[i]
+        buf = ibuf[i]
         if a.size == buf.size:
             buf[:] = a.ravel(order="F")
         elif a.size == 1:
             buf[:] = a.ravel()[0]
         else:
             raise ValueError(f"{self.name}: input {i} has {a.size} elements where {buf.size} "
-                             f"(shape {view.shape}) are expected")
+                             f"(shape {self._in_shape[i]}) are expected")
 
     def __call__(self, *args) -> tuple[np.ndarray, ...]:
         if len(args) != self.n_in:
             raise TypeError(f"{self.name} takes {self.n_in} inputs; got {len(args)}")
-        with _LOCK:  # the buffers are shared; ctypes releases the GIL during the call
-            for i, a in enumerate(args):
-                ta = type(a)
-                if ta is np.ndarray and a.shape == self._iview[i].shape:
-                    self._iview[i][...] = a
-                elif ta is float and self._ibuf[i].shape[0] == 1:
-                    self._ibuf[i][0] = a
-                else:
-                    self._load(i, a)
-            flag = self._c(*self._ptrs)
-            out = tuple([v.copy() for v in self._oview])
+        ibuf, iview, oview, ptrs, _ = self._context()
+        for i, a in enumerate(args):
+            ta = type(a)
+            if ta is np.ndarray and a.shape == iview[i].shape:
+                iview[i][...] = a
+            elif ta is float and ibuf[i].shape[0] == 1:
+                ibuf[i][0] = a
+            else:
+                self._load(ibuf, i, a)
+        flag = self._c(*ptrs)
+        out = tuple([v.copy() for v in oview])
         if flag:
             raise RuntimeError(f"the compiled function {self.name} returned error flag {flag}")
         return out

@@ -22,13 +22,17 @@ one compiled library serves every step count the mesh refinement picks.
 
 from __future__ import annotations
 
+import os
+import threading
+import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from .native import native_many
 
-__all__ = ["PointKernels", "SegmentKernels", "build_library", "rk8_tableau"]
+__all__ = ["PointKernels", "SegmentKernels", "build_library", "rk8_tableau", "segment_threads"]
 
 
 def rk8_tableau() -> tuple[np.ndarray, np.ndarray]:
@@ -71,14 +75,59 @@ SEGMENT_CHUNKS = (16, 4, 1)
 POINT_CHUNKS = (64, 8)
 
 
-def _chunks(M: int, sizes=SEGMENT_CHUNKS) -> list[tuple[int, int]]:
-    """(chunk size, first segment) covering M segments exactly, largest chunks first."""
+def _chunks(M: int, sizes=SEGMENT_CHUNKS, first: int = 0) -> list[tuple[int, int]]:
+    """(chunk size, first segment) covering segments first … first + M − 1 exactly, largest chunks first."""
     out, i = [], 0
     for C in sizes:
         while M - i >= C:
-            out.append((C, i))
+            out.append((C, first + i))
             i += C
     return out
+
+
+#: A step of every segment is shared out among threads only if it took longer than this (seconds) when
+#: run alone: handing work to a thread costs tens of µs, more than a small system's whole step (16
+#: segments of Heisenberg: about 30 µs), while one of the 6-link arm's 128 segments takes 0.1 s.
+PARALLEL_MIN_TIME = 2e-3
+#: Fewest segments one thread is given.
+PARALLEL_MIN_SEGMENTS = 4
+_MAX_THREADS = 8
+_POOL: dict = {}
+_POOL_LOCK = threading.Lock()
+
+
+def segment_threads() -> int:
+    """Threads that advance the shooting segments together: ``$BHUTILS_THREADS``, else the usable cores (≤ 8).
+
+    The segments of multiple shooting are independent, and the compiled kernels release the
+    GIL, so a large system's steps run on several cores.  The threads compute exactly what
+    one thread computes (each segment by the same code), so results do not depend on this;
+    ``BHUTILS_THREADS=1`` runs everything in the calling thread.
+    """
+    raw = os.environ.get("BHUTILS_THREADS", "").strip()
+    if raw:
+        try:
+            k = int(raw)
+        except ValueError:
+            k = 0
+        if k < 1:
+            raise ValueError(f"BHUTILS_THREADS must be a positive integer, not {raw!r}; set it to 1 to run the "
+                             "shooting kernels in one thread, or unset it to use every usable core")
+        return min(k, 64)
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, _MAX_THREADS))
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    """The helper threads (made once per process: after a fork the parent's threads do not exist)."""
+    with _POOL_LOCK:
+        if _POOL.get("pid") != os.getpid() or _POOL.get("workers", 0) < workers:
+            _POOL.update(pid=os.getpid(), workers=workers,
+                         pool=ThreadPoolExecutor(max_workers=workers, thread_name_prefix="bhutils-segments"))
+        return _POOL["pool"]
 
 
 def build_library(core) -> dict:
@@ -130,35 +179,73 @@ class SegmentKernels:
     """One RK8 step of every one of ``M`` shooting segments of a system (a :class:`bhutils.bvp.model.Model`).
 
     The steps are the library's maps over chunks of segments
-    (:data:`SEGMENT_CHUNKS`); ``backend`` is "native" or "casadi-vm".
+    (:data:`SEGMENT_CHUNKS`); ``backend`` is "native" or "casadi-vm".  A step that took longer
+    than :data:`PARALLEL_MIN_TIME` in one thread is from then on shared among
+    :func:`segment_threads` threads, each advancing a contiguous block of segments (native
+    kernels only: CasADi's virtual machine holds the GIL).
     """
 
     def __init__(self, core, M: int):
         n = core.n
         self.n, self.M = n, int(M)
         lib = core.library
-        self._plan = [(lib[("step", C)], lib[("stepjac", C)], i, C) for C, i in _chunks(self.M)]
+        pair = {C: (lib[("step", C)], lib[("stepjac", C)]) for C in SEGMENT_CHUNKS}
+        self._plan = [(pair[C], i, C) for C, i in _chunks(self.M)]
         self.backend = lib[("step", SEGMENT_CHUNKS[0])].backend
         self._eye = np.tile(np.eye(n), (1, self.M))
+        threads = min(segment_threads(), self.M // PARALLEL_MIN_SEGMENTS) if self.backend == "native" else 1
+        bounds = np.linspace(0, self.M, max(threads, 1) + 1).round().astype(int)
+        self._parts = [[(pair[C], i, C) for C, i in _chunks(int(b - a), first=int(a))]
+                       for a, b in zip(bounds[:-1], bounds[1:])]
+        #: Per kind (0 the step, 1 the step with matrices): None until its first, timed, call; then
+        #: whether it is shared among the threads.
+        self._shared = [None, None] if len(self._parts) > 1 else [False, False]
 
     def step(self, X, p, h):
         """One step of every segment: (states n × M, step costs 1 × M)."""
-        if len(self._plan) == 1:
-            return self._plan[0][0](X, p, h)
+        if len(self._plan) == 1 and self._shared[0] is False:
+            return self._plan[0][0][0](X, p, h)
         Xn, c = np.empty_like(X), np.empty((1, self.M))
-        for fn, _, i, C in self._plan:
-            Xn[:, i:i + C], c[:, i:i + C] = fn(X[:, i:i + C], p, h)
+
+        def work(plan):
+            for fns, i, C in plan:
+                Xn[:, i:i + C], c[:, i:i + C] = fns[0](X[:, i:i + C], p, h)
+
+        self._run(0, work)
         return Xn, c
 
     def stepjac(self, X, P, p, h):
         """One step with the transition matrices P (n × n·M, side by side): (states, costs, matrices)."""
-        if len(self._plan) == 1:
-            return self._plan[0][1](X, P, p, h)
+        if len(self._plan) == 1 and self._shared[1] is False:
+            return self._plan[0][0][1](X, P, p, h)
         n = self.n
         Xn, c, Pn = np.empty_like(X), np.empty((1, self.M)), np.empty_like(P)
-        for _, fn, i, C in self._plan:
-            Xn[:, i:i + C], c[:, i:i + C], Pn[:, i * n:(i + C) * n] = fn(X[:, i:i + C], P[:, i * n:(i + C) * n], p, h)
+
+        def work(plan):
+            for fns, i, C in plan:
+                Xn[:, i:i + C], c[:, i:i + C], Pn[:, i * n:(i + C) * n] = \
+                    fns[1](X[:, i:i + C], P[:, i * n:(i + C) * n], p, h)
+
+        self._run(1, work)
         return Xn, c, Pn
+
+    def _run(self, kind: int, work) -> None:
+        """``work`` over every segment: in this thread, or in blocks shared among the threads."""
+        shared = self._shared[kind]
+        if shared is None:
+            t0 = time.perf_counter()
+            work(self._plan)
+            self._shared[kind] = time.perf_counter() - t0 > PARALLEL_MIN_TIME
+            return
+        if not shared:
+            work(self._plan)
+            return
+        futures = [_pool(len(self._parts) - 1).submit(work, part) for part in self._parts[1:]]
+        try:
+            work(self._parts[0])
+        finally:
+            for f in futures:
+                f.result()  # the blocks write into this call's arrays: wait for them (and raise their errors)
 
     # ------------------------------------------------------------------ segments
     def propagate(self, V: np.ndarray, p: np.ndarray, h: float, K: int, jac: bool = False):

@@ -157,7 +157,8 @@ def _solve_configuration(tp, guess, opts, memo=None, bar=None, stage: str = "fir
     ends = representatives.candidates(tp, opts)
     if len(ends) == 1:
         return _solve_point(tp, guess, opts, memo, bar, stage)
-    return representatives.search(tp, ends, lambda tp_: _solve_point(tp_, guess, opts, memo, bar, stage), opts)
+    return representatives.search(tp, ends, lambda tp_: _solve_point(tp_, guess, opts, memo, bar, stage), opts,
+                                  memo)
 
 
 def _search_again(tp, guess, sol, opts, memo, name: str, record: dict, bar=None, stage: str | None = None) -> Solution:
@@ -422,7 +423,7 @@ def _solve_point(tp, guess, opts, memo=None, bar=None, stage: str = "first") -> 
         return _solve_direct(tp, guess, opts)
     if opts.method == "solve_bvp":
         return solve_scipy(tp, guess, opts)
-    seeds, note = plan(tp, guess, opts, reseeded=stage == "reseeded")
+    seeds, note = plan(tp, guess, opts, reseeded=stage == "reseeded", memo=memo)
     search = Search(tp, opts, memo, bar=bar[1] if bar is not None and bar[0] == dict(tp.end) else None,
                     reseeds=stage == "first" and _reseedable(guess, opts))
     r = nonholonomic_rank(tp)

@@ -102,13 +102,17 @@ def _same(a: dict, b: dict, periods: dict) -> bool:
     return True
 
 
-def _coarse_cost(tp, end, opts):
-    """One coarse collocation start to ``end``: the NLP's cost, or None."""
+def _coarse_cost(tp, end, opts, memo=None):
+    """One coarse collocation start to ``end``: the NLP's cost, or None.
+
+    It is start 0 of the candidate's seeding multistart, solved as the seeding solves it
+    (``details``), so that with the call's ``memo`` the seeding does not solve it again.
+    """
     from .seeding import SEED_MAX_ITER, collocate
 
     try:
         sols = collocate(replace(tp, end=end), intervals=opts.collocation_intervals, tol=opts.collocation_tol,
-                         seed=opts.seed, max_iter=SEED_MAX_ITER)
+                         seed=opts.seed, max_iter=SEED_MAX_ITER, details=True, memo=memo)
     except Exception:  # noqa: BLE001 - a candidate that cannot be transcribed is simply solved in full
         return None
     return sols[0].attempt_cost if sols and sols[0] is not None else None
@@ -126,8 +130,11 @@ def _det_sign(tp, point: dict):
     return 0 if not math.isfinite(d) or abs(d) < 1e-12 else (1 if d > 0 else -1)
 
 
-def search(tp, ends: list, solve_one, opts):
+def search(tp, ends: list, solve_one, opts, memo=None):
     """Solve for every candidate end point worth it; the cheapest verified Solution, with the record.
+
+    ``memo`` is the call's (see :func:`.seeding.collocate`): the candidates' coarse costs are
+    the first starts of their seeding multistarts.
 
     A candidate where det Ψ has the other sign than at the start is not tried: every path
     to it crosses det Ψ = 0, a singularity of the chart, where the equations do not hold
@@ -136,7 +143,7 @@ def search(tp, ends: list, solve_one, opts):
     t0 = time.perf_counter()
     s0 = _det_sign(tp, tp.start)
     crossing = [i != 0 and s0 != 0 and _det_sign(tp, e) == -s0 for i, e in enumerate(ends)]
-    coarse = [None if crossing[i] else _coarse_cost(tp, e, opts) for i, e in enumerate(ends)]
+    coarse = [None if crossing[i] else _coarse_cost(tp, e, opts, memo) for i, e in enumerate(ends)]
     finite = [c for c in coarse if c is not None]
     bound = min(finite) * (1 + COARSE_MARGIN) + 1e-9 if finite else math.inf
     order = sorted(range(len(ends)), key=lambda i: (coarse[i] is None, coarse[i] if coarse[i] is not None else 0))

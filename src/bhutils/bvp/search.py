@@ -89,7 +89,7 @@ def _costlier_than_seed(cost: float, seed) -> bool:
         cost > 1.05 * seed.cost + 1e-6 * (1 + abs(seed.cost))
 
 
-def plan(tp, guess, opts, reseeded: bool = False) -> tuple[list, str]:
+def plan(tp, guess, opts, reseeded: bool = False, memo=None) -> tuple[list, str]:
     """The seeds of a solve, in order, as (seed, use_continuation) pairs, and a note on where they came from.
 
     A collocation start that failed is replaced by the random seed of its index, with continuation,
@@ -115,7 +115,7 @@ def plan(tp, guess, opts, reseeded: bool = False) -> tuple[list, str]:
     seeds, note = [], "random smooth seeds"
     if opts.seeding == "collocation":
         seeds, note = seeding.collocation_seeds(tp, k, seed=opts.seed, intervals=opts.collocation_intervals,
-                                                tol=opts.collocation_tol)
+                                                tol=opts.collocation_tol, memo=memo)
     out = []
     # A reseeded search whose grid gave no seed at all still searches (a random seed that the first search
     # ran already comes from the memo).
@@ -129,7 +129,7 @@ def plan(tp, guess, opts, reseeded: bool = False) -> tuple[list, str]:
     out += [(s, False) for s in seeds[k:] if s is not None]  # start 0's mirror image
     if opts.seeding == "collocation" and seeds:
         probes = seeding.edge_probe_seeds(tp, intervals=opts.collocation_intervals, tol=opts.collocation_tol,
-                                          seed=opts.seed)
+                                          seed=opts.seed, memo=memo)
         out += [(s, False) for s in probes]
         if probes:
             note += f", {len(probes)} edge probe(s)"

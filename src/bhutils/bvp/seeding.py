@@ -350,7 +350,7 @@ MIRROR_INDEX = 900
 SEED_MAX_ITER = 500
 
 
-def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) -> tuple[list, str]:
+def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float, memo=None) -> tuple[list, str]:
     """One seed per start of a coarse collocation multistart (None where IPOPT failed), and a note.
 
     The list has ``count`` + 1 entries: the last is the collocation from start 0's mirror
@@ -361,7 +361,9 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
     ``starts``, so the seeds of ``starts=k`` stay a subset of those of ``starts=k+1``.
 
     Returns ([], reason) if the problem cannot be transcribed (no ControlProblem and no
-    reading of the equations as a control system).
+    reading of the equations as a control system).  ``memo`` (the solve call's) keeps each
+    start's collocation, which a later search of the call on the same grid repeats (see
+    :func:`collocate`).
     """
     from .. import direct
 
@@ -371,7 +373,7 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float) 
         return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
     try:
         starts = collocate(tp, prob=prob, intervals=intervals, tol=tol, starts=count, seed=seed, mirror=True,
-                           details=True, max_iter=SEED_MAX_ITER)
+                           details=True, max_iter=SEED_MAX_ITER, memo=memo)
     except (BHError, TypeError, ValueError) as exc:
         return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
     labels = [(i, f"collocation {i}") for i in range(count)] + [(MIRROR_INDEX, "collocation 0, mirrored")]
@@ -417,7 +419,7 @@ EDGE_PROBES = 4
 EDGE_PROBE_INDEX = 1000
 
 
-def edge_probe_seeds(tp, *, intervals: int, tol: float, seed: int) -> list:
+def edge_probe_seeds(tp, *, intervals: int, tol: float, seed: int, memo=None) -> list:
     """Collocation seeds whose start visits the chart's edge: the minima an interior multistart misses.
 
     A random start of the multistart stays near the straight path between the ends, but the
@@ -427,17 +429,24 @@ def edge_probe_seeds(tp, *, intervals: int, tol: float, seed: int) -> list:
     through points on the chart's margin.  The probes do not depend on ``starts``
     (index :data:`EDGE_PROBE_INDEX` on), so the seeds of ``starts=k`` stay a subset of those of
     ``starts=k+1``.  A probe that ends inside the chart is an ordinary seed; one on the edge is
-    the evidence behind the flag ``"cheaper-at-singularity"`` (:mod:`.search`).
+    the evidence behind the flag ``"cheaper-at-singularity"`` (:mod:`.search`).  ``memo`` (the
+    solve call's) keeps the probes' collocations for a later search of the call on the same grid.
     """
     from .. import direct
 
+    key = ("edge probes", _problem_key(tp), intervals, tol)
     try:
         prob = direct.direct_problem(tp.system)
-        start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
-        probes = direct.collocation_edge_probes(prob, tp.T, start, end, parameters=tp.cp.parameters,
-                                                intervals=intervals, tol=tol, reach=max(np.pi, 2.0 * tp.scale),
-                                                limit=EDGE_PROBES, max_iter=SEED_MAX_ITER,
-                                                details=bool(estimated_states(tp.system)))
+        if memo is not None and key in memo:
+            probes = memo[key]
+        else:
+            start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
+            probes = direct.collocation_edge_probes(prob, tp.T, start, end, parameters=tp.cp.parameters,
+                                                    intervals=intervals, tol=tol, reach=max(np.pi, 2.0 * tp.scale),
+                                                    limit=EDGE_PROBES, max_iter=SEED_MAX_ITER,
+                                                    details=bool(estimated_states(tp.system)))
+            if memo is not None:
+                memo[key] = probes
     except (BHError, TypeError, ValueError):
         return []
     seeds = []
@@ -464,8 +473,15 @@ def on_boundary(dsol) -> bool:
     return slack is not None and slack < BOUNDARY_SLACK
 
 
+def _problem_key(tp) -> tuple:
+    """What a collocation of ``tp`` depends on besides its grid: the problem, its parameters, T and the ends."""
+    return (id(tp.cp), tuple(sorted((str(k), float(v)) for k, v in tp.cp.parameters.items())), float(tp.T),
+            tuple(sorted((str(k), float(v)) for k, v in tp.start.items())),
+            tuple(sorted((str(k), float(v)) for k, v in tp.end.items())))
+
+
 def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0, guess=None, prob=None,
-              mirror: bool = False, details: bool = False, max_iter: int = 3000) -> list:
+              mirror: bool = False, details: bool = False, max_iter: int = 3000, memo=None) -> list:
     """LG3 collocations of the original problem behind ``tp`` (``bhutils.direct.collocation_starts``).
 
     One lightweight Solution per start (and, with ``mirror``, one more from start 0's mirror
@@ -477,14 +493,37 @@ def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0,
     (:data:`SEED_MAX_ITER` on the seeding grid).  The motion is kept where det Ψ has the start's sign
     (``chart=True`` of :func:`bhutils.direct.solve_direct`): the necessary conditions hold
     only there, and a collocation may otherwise cross det Ψ = 0 between its points.
+
+    With ``memo`` (and no ``guess``) each start's result is kept there: a start's collocation
+    depends on its index and ``seed`` only, so a later search of the same call on the same grid
+    (the widening asks twice the starts, and its first ones are these) solves only the starts
+    it has not seen.  On the 6-link arm the widened search's 12-interval collocations took
+    3.7 s, of which the 7 repeated starts were 2.3 s.
     """
     from .. import direct
 
     prob = prob if prob is not None else direct.direct_problem(tp.system)
     start, end = (_direct_endpoints(tp, prob, v) for v in (tp.start, tp.end))
-    return direct.collocation_starts(prob, tp.T, start, end, parameters=tp.cp.parameters, intervals=intervals,
-                                     tol=tol, starts=starts, seed=seed, guess=guess, chart=True, mirror=mirror,
-                                     details=details and bool(estimated_states(tp.system)), max_iter=max_iter)
+    details = details and bool(estimated_states(tp.system))
+
+    def run(count, first=0, with_mirror=mirror):
+        return direct.collocation_starts(prob, tp.T, start, end, parameters=tp.cp.parameters, intervals=intervals,
+                                         tol=tol, starts=count, seed=seed, guess=guess, chart=True,
+                                         mirror=with_mirror, details=details, max_iter=max_iter, first=first)
+
+    if memo is None or guess is not None:
+        return run(starts)
+    key = ("collocation", _problem_key(tp), intervals, tol, seed, details, max_iter)
+    have = memo.setdefault(key, {})
+    first = next((i for i in range(starts) if i not in have), starts)
+    want_mirror = mirror and starts >= 1 and "mirror" not in have
+    if first < starts or want_mirror:
+        new = run(starts, first, want_mirror)
+        for i in range(first, starts):
+            have[i] = new[i - first]
+        if want_mirror:
+            have["mirror"] = new[-1]
+    return [have[i] for i in range(starts)] + ([have["mirror"]] if mirror and starts >= 1 else [])
 
 
 def _direct_endpoints(tp, prob, values: dict) -> dict:
