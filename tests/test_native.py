@@ -233,3 +233,84 @@ def test_threads_call_one_compiled_function_at_once(cache):
     for t in threads:
         t.join()
     assert wrong == []
+
+
+@pytest.fixture
+def slow_compiler(cache, monkeypatch):
+    """$CC: the system compiler, after a pause of ``cache / "pause"`` seconds (default 1.5)."""
+    script = cache / "slowcc"
+    script.write_text('#!/bin/sh\ncase "$1" in --version) exec cc "$@";; esac\n'
+                      f'sleep "$(cat {cache / "pause"} 2>/dev/null || echo 1.5)"\nexec cc "$@"\n')
+    script.chmod(0o700)
+    monkeypatch.setenv("CC", str(script))
+    return script
+
+
+def _temporary_files(cache):
+    return sorted(p.name for p in cache.iterdir() if p.suffix in (".c", ".err", ".sha256", ".so")
+                  and p.name.startswith("tmp"))
+
+
+def test_the_compiler_runs_while_the_caller_goes_on(slow_compiler, cache):
+    import time
+
+    F, _ = _functions()
+    t0 = time.perf_counter()
+    build = native.start_build([F], "t_native_async")
+    assert time.perf_counter() - t0 < 1.0 and not build.done()  # returned while the compiler sleeps
+    (nF,) = build.functions()
+    assert build.done() and nF.backend == "native"
+    assert np.allclose(nF(np.ones(3), np.ones(2))[0].ravel(), np.array(F(np.ones(3), np.ones(2))[0]).ravel())
+    assert _temporary_files(cache) == []
+    again = native.start_build([F], "t_native_async")  # from the cache: ready at once
+    assert again.done() and again.functions()[0].library == nF.library
+
+
+def test_ctrl_c_while_waiting_for_the_compiler_kills_it_and_a_later_call_compiles_again(slow_compiler, cache):
+    F, _ = _functions()
+    build = native.start_build([F], "t_native_interrupted")
+    job = build._job
+    proc = job.proc
+    real_wait, calls = proc.wait, []
+
+    def interrupted_once(*a, **kw):
+        calls.append(1)
+        if len(calls) == 1:
+            raise KeyboardInterrupt  # as Ctrl-C would, while the caller waits for the compiler
+        return real_wait(*a, **kw)
+
+    proc.wait = interrupted_once
+    with pytest.raises(KeyboardInterrupt):
+        build.functions()
+    assert proc.returncode is not None and proc.returncode < 0  # the compiler was killed, not left running
+    assert _temporary_files(cache) == [] and list(cache.glob("t_native_interrupted-*.so")) == []
+    (cache / "pause").write_text("0")
+    (nF,) = build.functions()
+    assert nF.backend == "native" and build._job is not job
+
+
+def test_a_first_solve_solves_finer_collocations_while_the_kernels_compile(slow_compiler, cache, monkeypatch):
+    """The seeds' 4× finer collocations solved during the compilation are those the search uses: same result."""
+    from bhutils import examples, solve
+    from bhutils.bvp import seeding
+    from bhutils.optimal import kinematic_optimal_control
+
+    (cache / "pause").write_text("3")
+    ex = examples.falling_disc()
+    real, ahead = seeding._ahead_while_compiling, []
+
+    def counted(*a, **kw):
+        out = real(*a, **kw)
+        ahead.append(len(out))
+        return out
+
+    monkeypatch.setattr(seeding, "_ahead_while_compiling", counted)
+    end = dict(ex.end)
+    first = solve(kinematic_optimal_control(ex.basis, ex.cost), ex.T, ex.start, end, parameters=dict(ex.values))
+    assert ahead[0] >= 1  # the first search's seeds: solved ahead while the compiler ran
+    ahead.clear()
+    warm = solve(kinematic_optimal_control(ex.basis, ex.cost), ex.T, ex.start, end, parameters=dict(ex.values))
+    assert ahead[0] == 0  # compiled: nothing is solved ahead
+    assert first.converged and warm.converged and first.cost == warm.cost
+    assert [(a["seed"], a["ok"], a.get("cost")) for a in first.info["attempts"]] == \
+        [(a["seed"], a["ok"], a.get("cost")) for a in warm.info["attempts"]]

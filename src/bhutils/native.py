@@ -34,14 +34,16 @@ import ctypes
 import hashlib
 import os
 import shlex
+import signal
 import subprocess
 import tempfile
 import threading
+import weakref
 from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["native", "native_many", "NativeFunction", "VMFunction", "status", "cache_dir"]
+__all__ = ["native", "native_many", "start_build", "Build", "NativeFunction", "VMFunction", "status", "cache_dir"]
 
 _LOCK = threading.RLock()
 _STATE: dict = {"backend": None, "reason": ""}
@@ -349,12 +351,61 @@ def _intact(lib: str) -> str | None:
     return None
 
 
-def _build(fns, name: str) -> str:
-    """Path of the shared library holding ``fns``: from the cache if intact, else compiled now.
+class _Job:
+    """One compiler run in a child process, writing a library into the cache (see :func:`_begin`).
 
-    The library and its checksum are written to temporary files in the cache
-    and renamed into place (atomic), the checksum first; a damaged or
-    unverifiable cached library is removed and rebuilt.
+    :meth:`wait` finishes it: the checksum beside the library, then both renamed into place.
+    A job that is interrupted (Ctrl-C while waiting) or dropped unfinished kills its compiler
+    and removes its temporary files.
+    """
+
+    def __init__(self, proc, lib: str, files: tuple[str, str, str, str], command: str):
+        self.proc, self.lib, self.files, self.command = proc, lib, files, command
+        self._finalizer = weakref.finalize(self, _abandon, proc, files)
+
+    def done(self) -> bool:
+        return self.proc.poll() is not None
+
+    def wait(self) -> str:
+        src, tmp, side_tmp, err = self.files
+        try:
+            code = self.proc.wait()
+            if code != 0:
+                with open(err, errors="replace") as fh:
+                    raise OSError(f"{self.command} failed: {fh.read().strip()[:500]}")
+            os.chmod(tmp, 0o700)
+            with open(side_tmp, "w") as fh:
+                fh.write(_digest(tmp))
+            os.replace(side_tmp, self.lib + ".sha256")
+            os.replace(tmp, self.lib)  # atomic: concurrent builders of the same source are harmless
+        finally:
+            self._finalizer()  # kills the compiler if it still runs (an interrupted wait), removes the files
+        return self.lib
+
+
+def _abandon(proc, files) -> None:
+    """Stop the compiler (if it still runs) and remove the job's temporary files."""
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # the compiler driver and its cc1 and as
+        except OSError:
+            proc.kill()
+        proc.wait()
+    _remove(files)
+
+
+def _remove(files) -> None:
+    for f in files:
+        if os.path.exists(f):
+            os.remove(f)
+
+
+def _begin(fns, name: str):
+    """The cached library holding ``fns`` (its path), or a :class:`_Job` compiling it now.
+
+    The library and its checksum are written to temporary files in the cache and renamed
+    into place (atomic), the checksum first; a damaged or unverifiable cached library is
+    removed and rebuilt.
     """
     import casadi as ca
 
@@ -380,22 +431,78 @@ def _build(fns, name: str) -> str:
     fd, src = tempfile.mkstemp(suffix=".c", dir=d)
     with os.fdopen(fd, "w") as fh:
         fh.write(source)
-    tmp = src[:-2] + ".so"
-    side_tmp = src[:-2] + ".sha256"
+    files = (src, src[:-2] + ".so", src[:-2] + ".sha256", src[:-2] + ".err")
     try:
-        proc = subprocess.run([*cc, *flags, "-o", tmp, src, "-lm"], capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise OSError(f"{' '.join(cc)} failed: {proc.stderr.strip()[:500]}")
-        os.chmod(tmp, 0o700)
-        with open(side_tmp, "w") as fh:
-            fh.write(_digest(tmp))
-        os.replace(side_tmp, lib + ".sha256")
-        os.replace(tmp, lib)  # atomic: concurrent builders of the same source are harmless
-    finally:
-        for f in (src, tmp, side_tmp):
-            if os.path.exists(f):
-                os.remove(f)
-    return lib
+        # The compiler's messages go to a file: a pipe that nobody reads while it runs could fill and stall it.
+        with open(files[3], "w") as err:
+            # A session of its own: Ctrl-C in a terminal reaches the caller, which then stops the compiler
+            # and its children as one group (:func:`_abandon`).
+            proc = subprocess.Popen([*cc, *flags, "-o", files[1], src, "-lm"], stdout=subprocess.DEVNULL,
+                                    stderr=err, stdin=subprocess.DEVNULL, start_new_session=True)
+    except BaseException:
+        _remove(files)
+        raise
+    return _Job(proc, lib, files, " ".join(cc))
+
+
+class Build:
+    """Compiled functions that may still be compiling (:func:`start_build`).
+
+    :meth:`done` says whether :meth:`functions` would return at once; :meth:`functions`
+    waits for the compiler and loads the library, or falls back to CasADi's virtual
+    machine with the reason in :func:`status`.  It may be called from several threads.
+    """
+
+    def __init__(self, fns, name: str, dense=None, job=None, reason: str | None = None):
+        self._fns, self._name, self._dense, self._job, self._reason = fns, name, dense, job, reason
+        self._out = None
+        self._lock = threading.Lock()
+
+    def done(self) -> bool:
+        job = self._job
+        return self._out is not None or not isinstance(job, _Job) or job.done()
+
+    def functions(self) -> list:
+        with self._lock:
+            if self._out is None:
+                self._out = self._load()
+            return self._out
+
+    def _load(self) -> list:
+        if self._reason is None:
+            try:
+                if self._job is None:  # an earlier wait was interrupted, and its compiler killed: again
+                    self._job = _begin(self._dense, self._name)
+                try:
+                    lib = self._job.wait() if isinstance(self._job, _Job) else self._job
+                except KeyboardInterrupt:
+                    self._job = None
+                    raise
+                out = [NativeFunction(f, lib) for f in self._dense]
+                _STATE.update(backend="native", reason=f"compiled with {' '.join(_compiler())} {' '.join(_CFLAGS)} "
+                                                       f"(-O2; -Og, -O0 for sources over {_OPT_LEVELS[0][0]}, "
+                                                       f"{_OPT_LEVELS[1][0]} characters)")
+                return out
+            except (OSError, AttributeError, subprocess.SubprocessError) as exc:
+                self._reason = f"no native code: {exc}"
+        _STATE.update(backend="casadi-vm", reason=self._reason)
+        return [VMFunction(_vm_version(f)) for f in self._fns]
+
+
+def start_build(fns, name: str) -> Build:
+    """Begin compiling several ``casadi.Function`` objects into one library, without waiting.
+
+    The compiler runs in a child process, so the caller can go on meanwhile (the solver
+    solves its seeding collocations); :meth:`Build.functions` gives what :func:`native_many`
+    returns.  A library found intact in the cache is ready at once.
+    """
+    if os.environ.get("BHUTILS_NATIVE", "1").strip().lower() in ("0", "no", "false", "off"):
+        return Build(fns, name, reason="disabled by BHUTILS_NATIVE=0")
+    dense = [_dense_version(f) for f in fns]
+    try:
+        return Build(fns, name, dense, _begin(dense, name))
+    except (OSError, AttributeError, subprocess.SubprocessError) as exc:
+        return Build(fns, name, reason=f"no native code: {exc}")
 
 
 def native(fn):
@@ -414,19 +521,7 @@ def native_many(fns, name: str) -> list:
     objects for all of them if native code is disabled or fails.  Function
     names must be distinct C identifiers.
     """
-    if os.environ.get("BHUTILS_NATIVE", "1").strip().lower() in ("0", "no", "false", "off"):
-        _STATE.update(backend="casadi-vm", reason="disabled by BHUTILS_NATIVE=0")
-        return [VMFunction(_vm_version(f)) for f in fns]
-    dense = [_dense_version(f) for f in fns]
-    try:
-        lib = _build(dense, name)
-        out = [NativeFunction(f, lib) for f in dense]
-    except (OSError, AttributeError, subprocess.SubprocessError) as exc:
-        _STATE.update(backend="casadi-vm", reason=f"no native code: {exc}")
-        return [VMFunction(_vm_version(f)) for f in fns]
-    _STATE.update(backend="native", reason=f"compiled with {' '.join(_compiler())} {' '.join(_CFLAGS)} "
-                                           f"(-O2; -Og, -O0 for sources over {_OPT_LEVELS[0][0]}, {_OPT_LEVELS[1][0]} characters)")
-    return out
+    return start_build(fns, name).functions()
 
 
 def _vm_version(fn):

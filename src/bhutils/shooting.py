@@ -30,9 +30,9 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .native import native_many
+from .native import Build, start_build
 
-__all__ = ["PointKernels", "SegmentKernels", "build_library", "rk8_tableau", "segment_threads"]
+__all__ = ["PointKernels", "SegmentKernels", "build_library", "start_library", "rk8_tableau", "segment_threads"]
 
 
 def rk8_tableau() -> tuple[np.ndarray, np.ndarray]:
@@ -133,6 +133,15 @@ def _pool(workers: int) -> ThreadPoolExecutor:
 def build_library(core) -> dict:
     """Every kernel of a system (a :class:`bhutils.bvp.model.Model`), compiled into one native library.
 
+    ``{(kind, chunk): function}``; :func:`start_library` without the wait.
+    """
+    names, build = start_library(core)
+    return dict(zip(names, build.functions()))
+
+
+def start_library(core) -> tuple[list, "Build"]:
+    """Begin compiling every kernel of a system into one native library: (keys, :class:`~bhutils.native.Build`).
+
     One RK8 step without and with its transition matrix, mapped over
     :data:`SEGMENT_CHUNKS` segments, and the point-wise maps of
     :class:`PointKernels`.  The system's functions (for a mass-matrix system
@@ -172,7 +181,7 @@ def build_library(core) -> dict:
         fns += [core.FJ.map(f"bh_fj_c{C}", "serial", C, [1], []),
                 core.FdF.map(f"bh_fdf_c{C}", "serial", C, [1], []),
                 core.out.map(f"bh_out_c{C}", "serial", C, [1], [])]
-    return dict(zip(names, native_many(fns, f"bh_n{n}")))
+    return names, start_build(fns, f"bh_n{n}")
 
 
 class SegmentKernels:

@@ -30,7 +30,7 @@ from .model import TwoPoint, compile
 from .options import DEFAULT_STARTS, SolveOptions
 from .scipy_path import solve_scipy
 from .search import RESEED_ERROR, UNRESOLVED_MARGIN, Search, flag_cheaper_edge, plan
-from .seeding import SEED_MAX_ITER, collocate, on_boundary
+from .seeding import RESEED_GRID, SEED_MAX_ITER, collocate, on_boundary
 
 __all__ = ["solve", "SolutionWarning"]
 
@@ -110,6 +110,8 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
     opts = SolveOptions.from_call(options, method=method, starts=starts, **kwargs)
     cp = compile(problem, parameters)
     tp = TwoPoint.build(cp, T, start, end)
+    if opts.method == "indirect":
+        cp.model.start_library()  # the compiler runs while the seeding collocations, which need no kernels, are solved
     memo: dict = {}
     sol = first = _solve_configuration(tp, guess, opts, memo)
     grid, bar = opts, None
@@ -118,7 +120,7 @@ def _solve(problem, T, start, end, guess, options, method, starts, parameters, k
         # The coarse collocation misjudged the extremals' costs by more than RESEED_ERROR: its basins are
         # then no guide either (a 3-link arm's seeds cost 214 for motions of 354–359).  The seeding is
         # repeated on a 4× finer collocation, its seeds refined only below the extremal's cost there.
-        grid = replace(opts, collocation_intervals=4 * opts.collocation_intervals)
+        grid = replace(opts, collocation_intervals=RESEED_GRID * opts.collocation_intervals)
         bar = _bar_on_grid(tp, sol, grid)
         sol = _search_again(tp, guess, sol, grid, memo, "reseeded",
                             {"collocation_intervals": grid.collocation_intervals,

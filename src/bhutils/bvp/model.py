@@ -26,7 +26,7 @@ import numpy as np
 import sympy as sp
 
 from ..errors import SymbolError
-from ..shooting import PointKernels, SegmentKernels, build_library
+from ..shooting import PointKernels, SegmentKernels, start_library
 from ..system import FirstOrderSystem
 from ..validation import boundary_values, check_horizon, parameter_values
 
@@ -164,10 +164,29 @@ class Model:
         """The compiled shooting kernels for M segments (built once per M)."""
         return self._cached(("segments", int(M)), lambda: SegmentKernels(self, int(M)))
 
+    def start_library(self):
+        """Begin compiling the kernels in a child process, once (:func:`~bhutils.shooting.start_library`).
+
+        The driver starts it before its seeding collocations, which need no kernels, so that
+        the compiler runs meanwhile; :attr:`library` waits for it.
+        """
+        return self._cached("library-build", lambda: start_library(self))
+
     @property
     def library(self) -> dict:
         """Every compiled kernel of the system, one native library (built once; :func:`~bhutils.shooting.build_library`)."""
-        return self._cached("library", lambda: build_library(self))
+        def load():
+            names, build = self.start_library()
+            return dict(zip(names, build.functions()))
+
+        return self._cached("library", load)
+
+    def library_compiling(self) -> bool:
+        """Whether the compiler started by :meth:`start_library` is still running."""
+        with self._lock:
+            if "library" in self._maps or "library-build" not in self._maps:
+                return False
+            return not self._maps["library-build"][1].done()
 
     @property
     def points(self) -> PointKernels:

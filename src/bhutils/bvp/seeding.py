@@ -377,9 +377,10 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float, 
     except (BHError, TypeError, ValueError) as exc:
         return [], f"no collocation seeds ({type(exc).__name__}: {exc})"
     labels = [(i, f"collocation {i}") for i in range(count)] + [(MIRROR_INDEX, "collocation 0, mirrored")]
+    early = _ahead_while_compiling(tp, prob, starts, count=count, intervals=intervals, tol=tol, seed=seed, memo=memo)
     seeds = [None if dsol is None else _collocation_seed(tp, prob, dsol, i, label, intervals=intervals,
-                                                         tol=tol, seed=seed)
-             for (i, label), dsol in zip(labels, starts)]
+                                                         tol=tol, seed=seed, finer=early.get(j, _UNSOLVED))
+             for j, ((i, label), dsol) in enumerate(zip(labels, starts))]
     edge = sum(s is not None and s.boundary for s in seeds)
     note = (f"collocation seeds (LG3, {intervals} intervals, IPOPT tol {tol:g}, {count} start(s) and start 0's "
             f"mirror image, {sum(s is not None for s in seeds)} converged"
@@ -387,20 +388,77 @@ def collocation_seeds(tp, count: int, *, seed: int, intervals: int, tol: float, 
     return seeds, note
 
 
-def _collocation_seed(tp, prob, dsol, i: int, label: str, *, intervals: int, tol: float, seed: int):
+def _finer(tp, prob, dsol, N: int, tol: float, seed: int):
+    """The collocation on N intervals warm-started from the minimum ``dsol`` (None if IPOPT failed)."""
+    return collocate(tp, prob=prob, intervals=N, tol=tol, seed=seed, guess=dsol, details=True)[0]
+
+
+def _finer_tol(tol: float) -> float:
+    """IPOPT's tolerance for the 4× finer collocation of a seed."""
+    return min(tol, 1e-8)
+
+
+#: The reseeded search's grid, in multiples of the first seeding grid (:func:`bhutils.bvp.driver.solve`).
+RESEED_GRID = 4
+
+
+def _ahead_while_compiling(tp, prob, starts: list, *, count: int, intervals: int, tol: float, seed: int,
+                           memo=None) -> dict:
+    """Collocations that the search may need next, solved while the kernels compile.
+
+    Turning a minimum into a seed needs the compiled kernels (:func:`recover`), and a first
+    solve of a large system waits for the compiler here: the 6-link arm's library takes
+    7–9 s.  Meanwhile, until the compiler is done:
+
+    1. the 4× finer collocations of the coarse minima, cheapest first: a seed whose Newton
+       run fails goes on to its finer collocation (:meth:`.search.Search.run`), and its
+       ``refine`` then uses this one instead of solving it again;
+    2. with the call's ``memo``, the starts of the reseeded search's grid
+       (:data:`RESEED_GRID` × ``intervals``), kept in the memo as :func:`collocate` keeps
+       them, for the reseeding that a misjudging coarse grid causes (the arms).
+
+    Each is the NLP that would be solved later, from the same start, so the result does not
+    change; with the kernels compiled, nothing is solved ahead.  Returns {position in
+    ``starts``: its finer collocation or None}.
+    """
+    model = tp.cp.model
+    early: dict = {}
+    order = sorted((j for j, d in enumerate(starts) if d is not None), key=lambda j: starts[j].attempt_cost)
+    for j in order:
+        if not model.library_compiling():
+            return early
+        early[j] = _finer(tp, prob, starts[j], 4 * intervals, _finer_tol(tol), seed)
+    if memo is not None:
+        for k in range(1, count + 2):
+            if not model.library_compiling():
+                break
+            collocate(tp, prob=prob, intervals=RESEED_GRID * intervals, tol=tol, starts=min(k, count), seed=seed,
+                      mirror=k > count, details=True, max_iter=SEED_MAX_ITER, memo=memo)
+    return early
+
+
+_UNSOLVED = object()
+
+
+def _collocation_seed(tp, prob, dsol, i: int, label: str, *, intervals: int, tol: float, seed: int,
+                      finer=_UNSOLVED):
     """The Seed of one collocation minimum ``dsol`` (None if its states cannot be recovered), with its
-    ``refine``: the same collocation on a finer grid, warm-started from it."""
+    ``refine``: the same collocation on a finer grid, warm-started from it (``finer``: the 4× finer
+    one, if solved already; it is solved once)."""
     grid = np.linspace(0.0, tp.T, 8 * max(intervals, 8) + 1)
     X = _seed_states(tp, dsol, grid)
     if X is None:
         return None
+    solved = {} if finer is _UNSOLVED else {None: finer}
 
     def refine(n_intervals=None):
         # The 4× finer grid by default; a finer one (FINE_INTERVALS) is the search's last step
         # before random continuation, and is solved to the cross-check's tolerance.
         N = 4 * intervals if n_intervals is None else n_intervals
-        tol_N = min(tol, 1e-8) if n_intervals is None else 1e-10
-        fine = collocate(tp, prob=prob, intervals=N, tol=tol_N, seed=seed, guess=dsol, details=True)[0]
+        tol_N = _finer_tol(tol) if n_intervals is None else 1e-10
+        if n_intervals not in solved:
+            solved[n_intervals] = _finer(tp, prob, dsol, N, tol_N, seed)
+        fine = solved[n_intervals]
         if fine is None:
             return None
         how = "4× finer" if n_intervals is None else f"{N} intervals"
