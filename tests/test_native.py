@@ -314,3 +314,23 @@ def test_a_first_solve_solves_finer_collocations_while_the_kernels_compile(slow_
     assert first.converged and warm.converged and first.cost == warm.cost
     assert [(a["seed"], a["ok"], a.get("cost")) for a in first.info["attempts"]] == \
         [(a["seed"], a["ok"], a.get("cost")) for a in warm.info["attempts"]]
+
+
+def test_a_child_forked_during_a_compilation_compiles_its_own_and_leaves_the_parents_alone(slow_compiler, cache):
+    """The parent's compiler and files are the parent's: a forked child neither waits for nor removes them."""
+    F, _ = _functions()
+    build = native.start_build([F], "t_native_forked")
+    parent_proc = build._job.proc
+    pid = os.fork()
+    if pid == 0:  # the child: its own compiler run, then exit without running the parent's clean-up
+        code = 1
+        try:
+            (f,) = build.functions()
+            code = 0 if f.backend == "native" and build._job.proc is not parent_proc else 3
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.WEXITSTATUS(status) == 0
+    (nF,) = build.functions()  # the parent's compiler was not disturbed by the child
+    assert nF.backend == "native" and parent_proc.returncode == 0
+    assert _temporary_files(cache) == []

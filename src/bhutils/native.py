@@ -361,13 +361,17 @@ class _Job:
 
     def __init__(self, proc, lib: str, files: tuple[str, str, str, str], command: str):
         self.proc, self.lib, self.files, self.command = proc, lib, files, command
-        self._finalizer = weakref.finalize(self, _abandon, proc, files)
+        self.pid = os.getpid()
+        self._finalizer = weakref.finalize(self, _abandon, proc, files, self.pid)
 
     def done(self) -> bool:
         return self.proc.poll() is not None
 
     def wait(self) -> str:
         src, tmp, side_tmp, err = self.files
+        if os.getpid() != self.pid:
+            # A forked child: the compiler is its parent's, whose files it must not touch.
+            raise _Forked()
         try:
             code = self.proc.wait()
             if code != 0:
@@ -383,8 +387,14 @@ class _Job:
         return self.lib
 
 
-def _abandon(proc, files) -> None:
-    """Stop the compiler (if it still runs) and remove the job's temporary files."""
+class _Forked(Exception):
+    """A job started by the parent of this (forked) process."""
+
+
+def _abandon(proc, files, pid: int) -> None:
+    """Stop the compiler (if it still runs) and remove the job's temporary files (in the process that started it)."""
+    if os.getpid() != pid:
+        return
     if proc.poll() is None:
         try:
             os.killpg(proc.pid, signal.SIGKILL)  # the compiler driver and its cc1 and as
@@ -460,7 +470,7 @@ class Build:
 
     def done(self) -> bool:
         job = self._job
-        return self._out is not None or not isinstance(job, _Job) or job.done()
+        return self._out is not None or not isinstance(job, _Job) or job.pid != os.getpid() or job.done()
 
     def functions(self) -> list:
         with self._lock:
@@ -474,6 +484,9 @@ class Build:
                 if self._job is None:  # an earlier wait was interrupted, and its compiler killed: again
                     self._job = _begin(self._dense, self._name)
                 try:
+                    lib = self._job.wait() if isinstance(self._job, _Job) else self._job
+                except _Forked:
+                    self._job = _begin(self._dense, self._name)  # this process's own compiler run
                     lib = self._job.wait() if isinstance(self._job, _Job) else self._job
                 except KeyboardInterrupt:
                     self._job = None

@@ -393,6 +393,10 @@ def _finer(tp, prob, dsol, N: int, tol: float, seed: int):
     return collocate(tp, prob=prob, intervals=N, tol=tol, seed=seed, guess=dsol, details=True)[0]
 
 
+#: A seed's finer collocation (``refine()``), in multiples of its grid.
+FINER_GRID = 4
+
+
 def _finer_tol(tol: float) -> float:
     """IPOPT's tolerance for the 4× finer collocation of a seed."""
     return min(tol, 1e-8)
@@ -427,7 +431,7 @@ def _ahead_while_compiling(tp, prob, starts: list, *, count: int, intervals: int
     for j in order:
         if not model.library_compiling():
             return early
-        early[j] = _finer(tp, prob, starts[j], 4 * intervals, _finer_tol(tol), seed)
+        early[j] = _finer(tp, prob, starts[j], FINER_GRID * intervals, _finer_tol(tol), seed)
     if memo is not None:
         for k in range(1, count + 2):
             if not model.library_compiling():
@@ -454,7 +458,7 @@ def _collocation_seed(tp, prob, dsol, i: int, label: str, *, intervals: int, tol
     def refine(n_intervals=None):
         # The 4× finer grid by default; a finer one (FINE_INTERVALS) is the search's last step
         # before random continuation, and is solved to the cross-check's tolerance.
-        N = 4 * intervals if n_intervals is None else n_intervals
+        N = FINER_GRID * intervals if n_intervals is None else n_intervals
         tol_N = _finer_tol(tol) if n_intervals is None else 1e-10
         if n_intervals not in solved:
             solved[n_intervals] = _finer(tp, prob, dsol, N, tol_N, seed)
