@@ -12,7 +12,14 @@ conversion, far more than the arithmetic.  :func:`native` turns a
    on-disk cache keyed by the SHA-256 of the source, the CasADi version and
    the compiler command, so each function is compiled once per machine
    (``$BHUTILS_CACHE``, default ``~/.cache/bhutils``);
-3. calls go through :mod:`ctypes` into preallocated buffers: a few µs each.
+3. calls go through :mod:`ctypes` into preallocated buffers, one set per calling
+   thread (the generated code keeps no state, and ctypes releases the GIL, so threads
+   run one function on several cores at once): a few µs each.
+
+:func:`start_build` returns at once while the compiler runs in a child process; its
+:meth:`Build.functions` waits for it (the solver solves its seeding collocations
+meanwhile).  A wait that Ctrl-C interrupts kills the compiler's process group and
+removes its files, and a later call compiles again.
 
 Where no compiler works (or ``BHUTILS_NATIVE=0``), :func:`native` returns a
 :class:`VMFunction` with the same interface that calls CasADi's virtual
