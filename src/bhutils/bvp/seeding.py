@@ -417,9 +417,11 @@ def _ahead_while_compiling(tp, prob, starts: list, *, count: int, intervals: int
     1. the 4× finer collocations of the coarse minima, cheapest first: a seed whose Newton
        run fails goes on to its finer collocation (:meth:`.search.Search.run`), and its
        ``refine`` then uses this one instead of solving it again;
-    2. with the call's ``memo``, the starts of the reseeded search's grid
-       (:data:`RESEED_GRID` × ``intervals``), kept in the memo as :func:`collocate` keeps
-       them, for the reseeding that a misjudging coarse grid causes (the arms).
+    2. with the call's ``memo``, kept there as :func:`collocate` keeps them: the starts that a
+       widened search adds on this grid (``count`` … 2 ``count`` − 1), then the starts of the
+       reseeded search's grid (:data:`RESEED_GRID` × ``intervals``, with start 0's mirror
+       image), for the reseeding that a misjudging coarse grid causes (the arms), then the
+       starts that a widening adds there.
 
     Each is the NLP that would be solved later, from the same start, so the result does not
     change; with the kernels compiled, nothing is solved ahead.  Returns {position in
@@ -432,12 +434,18 @@ def _ahead_while_compiling(tp, prob, starts: list, *, count: int, intervals: int
         if not model.library_compiling():
             return early
         early[j] = _finer(tp, prob, starts[j], FINER_GRID * intervals, _finer_tol(tol), seed)
-    if memo is not None:
-        for k in range(1, count + 2):
-            if not model.library_compiling():
-                break
-            collocate(tp, prob=prob, intervals=RESEED_GRID * intervals, tol=tol, starts=min(k, count), seed=seed,
-                      mirror=k > count, details=True, max_iter=SEED_MAX_ITER, memo=memo)
+    if memo is None:
+        return early
+    reseed = RESEED_GRID * intervals
+    # (grid, starts, mirror): each call solves one start that the memo does not have yet.
+    plan = [(intervals, k, False) for k in range(count + 1, 2 * count + 1)] + \
+        [(reseed, k, False) for k in range(1, count + 1)] + [(reseed, count, True)] + \
+        [(reseed, k, False) for k in range(count + 1, 2 * count + 1)]
+    for grid, k, mirror in plan:
+        if not model.library_compiling():
+            break
+        collocate(tp, prob=prob, intervals=grid, tol=tol, starts=k, seed=seed, mirror=mirror, details=True,
+                  max_iter=SEED_MAX_ITER, memo=memo)
     return early
 
 
