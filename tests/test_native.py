@@ -120,6 +120,7 @@ def test_solve_without_native_code_gives_the_same_extremal(cache, monkeypatch):
     slow = solve(system, ex.T, ex.start, ex.end)
     assert slow._compiled.model.points.backend == "casadi-vm"
     assert slow._compiled.model.kernels(slow.info["segments"]).backend == "casadi-vm"
+    assert len(slow._compiled.model.kernels(64)._parts) == 1  # the virtual machine holds the GIL: no threads
     assert fast._compiled.model.points.backend == "native"
     assert slow.converged and abs(slow.cost - math.pi) <= 1e-9 * math.pi
     assert abs(slow.cost - fast.cost) <= 1e-12 * math.pi

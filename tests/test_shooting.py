@@ -8,7 +8,7 @@ from scipy.integrate import solve_ivp
 
 pytest.importorskip("casadi")
 
-from bhutils import bvp, examples  # noqa: E402
+from bhutils import bvp, examples, native  # noqa: E402
 from bhutils.optimal import dynamic_optimal_control, kinematic_optimal_control  # noqa: E402
 
 
@@ -243,8 +243,7 @@ def test_segments_shared_among_threads_give_the_one_thread_result_exactly(body, 
 
     monkeypatch.setenv("BHUTILS_THREADS", "3")
     shared = shooting.SegmentKernels(body.model, M)
-    if shared.backend != "native":
-        pytest.skip("the virtual machine holds the GIL: no threads")
+    assert shared.backend == "native", native.status()  # the suite needs a C compiler (tests/test_native.py)
     assert len(shared._parts) == 3
     covered = sorted(i + j for part in shared._parts for _, i, C in part for j in range(C))
     assert covered == list(range(M))  # the blocks cover every segment once
@@ -264,8 +263,7 @@ def test_a_slow_step_is_shared_and_a_fast_one_is_not(body, monkeypatch):
 
     monkeypatch.setenv("BHUTILS_THREADS", "2")
     k = shooting.SegmentKernels(body.model, 32)
-    if k.backend != "native":
-        pytest.skip("the virtual machine holds the GIL: no threads")
+    assert k.backend == "native", native.status()
     assert k._shared == [None, None]  # undecided until the first, timed, call
     V = _nodes(body, 32)
     monkeypatch.setattr(shooting, "PARALLEL_MIN_TIME", 0.0)

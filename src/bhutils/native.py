@@ -371,14 +371,15 @@ class _Job:
         self.pid = os.getpid()
         self._finalizer = weakref.finalize(self, _abandon, proc, files, self.pid)
 
+    def ours(self) -> bool:
+        """Started by this process: a forked child must neither wait for its parent's compiler nor touch its files."""
+        return self.pid == os.getpid()
+
     def done(self) -> bool:
         return self.proc.poll() is not None
 
     def wait(self) -> str:
-        src, tmp, side_tmp, err = self.files
-        if os.getpid() != self.pid:
-            # A forked child: the compiler is its parent's, whose files it must not touch.
-            raise _Forked()
+        _, tmp, side_tmp, err = self.files
         try:
             code = self.proc.wait()
             if code != 0:
@@ -392,10 +393,6 @@ class _Job:
         finally:
             self._finalizer()  # kills the compiler if it still runs (an interrupted wait), removes the files
         return self.lib
-
-
-class _Forked(Exception):
-    """A job started by the parent of this (forked) process."""
 
 
 def _abandon(proc, files, pid: int) -> None:
@@ -477,7 +474,7 @@ class Build:
 
     def done(self) -> bool:
         job = self._job
-        return self._out is not None or not isinstance(job, _Job) or job.pid != os.getpid() or job.done()
+        return self._out is not None or not isinstance(job, _Job) or not job.ours() or job.done()
 
     def functions(self) -> list:
         with self._lock:
@@ -485,19 +482,24 @@ class Build:
                 self._out = self._load()
             return self._out
 
+    def _library(self) -> str:
+        """The library's path, after this process's compiler run; one is started where none is (an
+        earlier wait was interrupted and its compiler killed, or the run is a forked parent's)."""
+        job = self._job
+        if job is None or (isinstance(job, _Job) and not job.ours()):
+            job = self._job = _begin(self._dense, self._name)
+        if not isinstance(job, _Job):
+            return job  # found intact in the cache
+        try:
+            return job.wait()
+        except KeyboardInterrupt:
+            self._job = None
+            raise
+
     def _load(self) -> list:
         if self._reason is None:
             try:
-                if self._job is None:  # an earlier wait was interrupted, and its compiler killed: again
-                    self._job = _begin(self._dense, self._name)
-                try:
-                    lib = self._job.wait() if isinstance(self._job, _Job) else self._job
-                except _Forked:
-                    self._job = _begin(self._dense, self._name)  # this process's own compiler run
-                    lib = self._job.wait() if isinstance(self._job, _Job) else self._job
-                except KeyboardInterrupt:
-                    self._job = None
-                    raise
+                lib = self._library()
                 out = [NativeFunction(f, lib) for f in self._dense]
                 _STATE.update(backend="native", reason=f"compiled with {' '.join(_compiler())} {' '.join(_CFLAGS)} "
                                                        f"(-O2; -Og, -O0 for sources over {_OPT_LEVELS[0][0]}, "

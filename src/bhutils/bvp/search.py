@@ -350,10 +350,7 @@ class Search:
 
     def _key(self, seed, use_continuation):
         """What makes a seed's attempt reproducible: the problem, the seed and the options that act."""
-        tp = self.tp
-        ends = (tuple(sorted((str(k), float(v)) for k, v in tp.start.items())),
-                tuple(sorted((str(k), float(v)) for k, v in tp.end.items())))
-        return (id(tp.cp), tp.T, ends, seed.kind, seed.label, seed.index, seed.cost, use_continuation)
+        return (*seeding.problem_key(self.tp), seed.kind, seed.label, seed.index, seed.cost, use_continuation)
 
     def _escalate(self, i: int) -> None:
         """The failed collocation seed of attempt i, if it still matters: its fine collocation, then the

@@ -50,7 +50,7 @@ from ..solution import Solution
 from ..validation import guess_array, symbol_name
 
 __all__ = ["Seed", "recover", "from_guess", "random_seed", "collocation_seeds", "edge_probe_seeds",
-           "derivative", "MIRROR_INDEX"]
+           "derivative", "problem_key", "MIRROR_INDEX"]
 
 
 @dataclass
@@ -504,7 +504,7 @@ def edge_probe_seeds(tp, *, intervals: int, tol: float, seed: int, memo=None) ->
     """
     from .. import direct
 
-    key = ("edge probes", _problem_key(tp), intervals, tol)
+    key = ("edge probes", problem_key(tp), intervals, tol)
     try:
         prob = direct.direct_problem(tp.system)
         if memo is not None and key in memo:
@@ -543,8 +543,9 @@ def on_boundary(dsol) -> bool:
     return slack is not None and slack < BOUNDARY_SLACK
 
 
-def _problem_key(tp) -> tuple:
-    """What a collocation of ``tp`` depends on besides its grid: the problem, its parameters, T and the ends."""
+def problem_key(tp) -> tuple:
+    """What a collocation or a Newton run of ``tp`` depends on besides its own settings: the problem, its
+    parameters, T and the end points (the key of the solve call's memo)."""
     return (id(tp.cp), tuple(sorted((str(k), float(v)) for k, v in tp.cp.parameters.items())), float(tp.T),
             tuple(sorted((str(k), float(v)) for k, v in tp.start.items())),
             tuple(sorted((str(k), float(v)) for k, v in tp.end.items())))
@@ -583,7 +584,7 @@ def collocate(tp, *, intervals: int, tol: float, starts: int = 1, seed: int = 0,
 
     if memo is None or guess is not None:
         return run(starts)
-    key = ("collocation", _problem_key(tp), intervals, tol, seed, details, max_iter)
+    key = ("collocation", problem_key(tp), intervals, tol, seed, details, max_iter)
     have = memo.setdefault(key, {})
     first = next((i for i in range(starts) if i not in have), starts)
     want_mirror = mirror and starts >= 1 and "mirror" not in have
