@@ -60,7 +60,11 @@ _CFLAGS = ("-shared", "-fPIC")
 #: lower level.  The 6-link arm's 1.4 MB library (measured on a loaded 2-core machine): -O0 5 s,
 #: -Og 12 s, -O1 21 s, -O2 minutes; its RK8 step with transition matrices runs 4× faster at -Og
 #: than at -O0 and as fast as at -O1.
-_OPT_LEVELS = ((300_000, "-O2"), (4_000_000, "-Og"), (float("inf"), "-O0"))
+#: A small library gets -O1, not -O2: two of the paper systems' libraries (204 and 236 kB of C) compiled
+#: in 1.18 and 1.45 s at -O1 against 1.75 and 2.26 s at -O2, and the kernels ran as fast or faster (the
+#: rigid body's RK8 step with transition matrices over 16 substeps 295 against 340 µs, Heisenberg's 80
+#: against 103 µs; at -Og Heisenberg's took 118–182 µs).
+_OPT_LEVELS = ((300_000, "-O1"), (4_000_000, "-Og"), (float("inf"), "-O0"))
 #: GCC's register allocator splits a function into regions by its loops; CasADi's long straight-line
 #: functions have none worth the work.  One region: the 6-link arm's library compiled in a median 7.3 s
 #: instead of 9.4 s (6 runs each, GCC 12), and its RK8 step ran as fast.
@@ -502,8 +506,9 @@ class Build:
                 lib = self._library()
                 out = [NativeFunction(f, lib) for f in self._dense]
                 _STATE.update(backend="native", reason=f"compiled with {' '.join(_compiler())} {' '.join(_CFLAGS)} "
-                                                       f"(-O2; -Og, -O0 for sources over {_OPT_LEVELS[0][0]}, "
-                                                       f"{_OPT_LEVELS[1][0]} characters)")
+                                                       f"({_OPT_LEVELS[0][1]}; {_OPT_LEVELS[1][1]}, {_OPT_LEVELS[2][1]} for "
+                                                       f"sources over {_OPT_LEVELS[0][0]}, {_OPT_LEVELS[1][0]} "
+                                                       "characters)")
                 return out
             except (OSError, AttributeError, subprocess.SubprocessError) as exc:
                 self._reason = f"no native code: {exc}"
