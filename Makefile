@@ -51,8 +51,10 @@ venv: $(STAMP) $(KERNEL)
 # pip and setuptools are brought to their pins first: the current pip resolves
 # this environment several times faster than the one venv bundles, and the
 # pinned setuptools lets the editable install skip build isolation.  Bytecode
-# is compiled afterwards on every core (pip would compile file by file); test
-# suites of the installed packages are never imported and are left out.
+# is compiled afterwards on every core (pip would compile file by file), the
+# library's own src/ too (every test process, kernel and the book build import
+# it; where PYTHONDONTWRITEBYTECODE is set nothing else would); test suites of
+# the installed packages are never imported and are left out.
 # compileall's status is not checked: a few packages ship deliberately
 # uncompilable .py files (templates, Python 2 fixtures), which pip ignores too.
 $(STAMP): environment.txt pyproject.toml
@@ -65,7 +67,7 @@ $(STAMP): environment.txt pyproject.toml
 	$(PIP) install -q $$(grep -E '^(pip|setuptools)==' environment.txt)
 	$(PIP) install -q --no-compile -r environment.txt
 	$(PIP) install -q --no-compile --no-deps --no-build-isolation -e .
-	$(PY) -m compileall -qq -j 0 -x '/tests?/' $(VENV)/lib || true
+	$(PY) -m compileall -qq -j 0 -x '/tests?/' $(VENV)/lib src || true
 	@# Both lab extensions must be enabled and compatible with the pinned JupyterLab
 	@# ("OK"; jupyterlab-myst 2.7.0, for one, wants another @jupyter/ydoc).
 	$(VENV)/bin/jupyter labextension list 2>&1 | sed 's/\x1b\[[0-9;]*m//g' > $(VENV)/labextensions.txt

@@ -1119,20 +1119,33 @@ def _chained_7_random_end():
     return ex, S, end
 
 
-def test_the_direct_estimates_of_the_multipliers_let_the_seeds_solve_what_recovered_ones_could_not(monkeypatch):
-    """The chained form with 7 coordinates to a random end point.  With the multipliers recovered by
-    differentiating the seeds' coordinates every seed fails (μ₅ came out 10⁵ times too large from a
-    64-interval minimum); with the collocations' own estimates of u^I and μ_σ the seeds solve it, with no
-    rescue.  The cost is confirmed by the direct method on 256 intervals (a second method)."""
+@pytest.fixture(scope="module")
+def chained_7():
+    """The chained form with 7 coordinates to a random end point, solved three ways: by default; by default
+    with the multipliers recovered by differentiating the seeds' coordinates (as for the forms other than
+    Theorems 1 and 2); and by the direct method on 256 intervals (a second method).  Two tests read them,
+    in one xdist group, so each is computed once."""
+    from types import SimpleNamespace
+
     from bhutils.bvp import seeding
 
     ex, S, end = _chained_7_random_end()
-    sol = solve(S, ex.T, ex.start, end)
-    assert sol.converged and "rescue" not in sol.info
+    default = solve(S, ex.T, ex.start, end)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(seeding, "ESTIMATED", {})
+        recovered = solve(S, ex.T, ex.start, end)
     direct = solve(S, ex.T, ex.start, end, method="direct", intervals=256, starts=4)
+    return SimpleNamespace(default=default, recovered=recovered, direct=direct)
+
+
+@pytest.mark.xdist_group("chained-7")
+def test_the_direct_estimates_of_the_multipliers_let_the_seeds_solve_what_recovered_ones_could_not(chained_7):
+    """With the multipliers recovered by differentiating the seeds' coordinates every seed fails (μ₅ came out
+    10⁵ times too large from a 64-interval minimum); with the collocations' own estimates of u^I and μ_σ the
+    seeds solve it, with no rescue.  The cost is confirmed by the direct method on 256 intervals."""
+    sol, direct, recovered = chained_7.default, chained_7.direct, chained_7.recovered
+    assert sol.converged and "rescue" not in sol.info
     assert direct.converged and sol.cost == pytest.approx(direct.cost, rel=1e-8)
-    monkeypatch.setattr(seeding, "ESTIMATED", {})
-    recovered = solve(S, ex.T, ex.start, end)
     assert all(not a["ok"] for a in recovered.info["rescue"]["failed_seeds"])
     assert recovered.cost == pytest.approx(sol.cost, rel=1e-9)
 
@@ -1157,19 +1170,15 @@ def test_when_every_seed_fails_the_rescue_seeds_newton_from_a_direct_multistart(
     assert seeded.converged and sol.cost == pytest.approx(seeded.cost, rel=1e-7)
 
 
-def test_the_rescue_climbs_a_ladder_of_direct_grids(monkeypatch):
-    """With recovered multipliers (as for the forms other than Theorems 1 and 2) Newton fails from the
-    chained form's 32-interval direct minimum (its basin is narrower than that grid's error); from the same
-    minimum refined to 64 intervals it converges.  Confirmed by the direct method on 256 intervals."""
-    from bhutils.bvp import seeding
-
-    monkeypatch.setattr(seeding, "ESTIMATED", {})
-    ex, S, end = _chained_7_random_end()
-    sol = solve(S, ex.T, ex.start, end)
+@pytest.mark.xdist_group("chained-7")
+def test_the_rescue_climbs_a_ladder_of_direct_grids(chained_7):
+    """With recovered multipliers Newton fails from the chained form's 32-interval direct minimum (its basin
+    is narrower than that grid's error); from the same minimum refined to 64 intervals it converges.
+    Confirmed by the direct method on 256 intervals."""
+    sol, direct = chained_7.recovered, chained_7.direct
     rescue = sol.info["rescue"]
     assert rescue["verdict"] == "seeded from a fine direct collocation after every seed failed"
     assert max(g["intervals"] for g in rescue["grids"]) > 32
-    direct = solve(S, ex.T, ex.start, end, method="direct", intervals=256, starts=4)
     assert direct.converged and sol.converged and sol.cost == pytest.approx(direct.cost, rel=1e-8)
 
 
