@@ -62,8 +62,8 @@ _CFLAGS = ("-shared", "-fPIC")
 #: than at -O0 and as fast as at -O1.
 #: A small library gets -O1, not -O2: two of the paper systems' libraries (204 and 236 kB of C) compiled
 #: in 1.18 and 1.45 s at -O1 against 1.75 and 2.26 s at -O2, and the kernels ran as fast or faster (the
-#: rigid body's RK8 step with transition matrices over 16 substeps 295 against 340 µs, Heisenberg's 80
-#: against 103 µs; at -Og Heisenberg's took 118–182 µs).
+#: rigid body's RK8 steps with transition matrices over a chunk of 16 segments 295 against 340 µs,
+#: Heisenberg's 80 against 103 µs; at -Og Heisenberg's took 118–182 µs), with bit-identical outputs.
 _OPT_LEVELS = ((300_000, "-O1"), (4_000_000, "-Og"), (float("inf"), "-O0"))
 #: GCC's register allocator splits a function into regions by its loops; CasADi's long straight-line
 #: functions have none worth the work.  One region: the 6-link arm's library compiled in a median 7.3 s
