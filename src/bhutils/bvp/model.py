@@ -174,7 +174,7 @@ class Model:
 
     @property
     def library(self) -> dict:
-        """Every compiled kernel of the system, one native library (built once; :func:`~bhutils.shooting.build_library`)."""
+        """Every compiled kernel of the system, one native library (:meth:`start_library`'s, waited for once)."""
         def load():
             names, build = self.start_library()
             return dict(zip(names, build.functions()))

@@ -364,7 +364,8 @@ class Search:
             # (168–217) misjudge the extremals' (949–959) by 81 %; the reseeded search repeats every seed
             # on the 4× finer grid, with escalations of its own.
             att.escalations.append(f"escalation deferred: the coarse collocation misjudges the extremals' costs by "
-                                   f"{100 * self.seed_error():.0f} %, and the search is repeated on a 4× finer grid")
+                                   f"{100 * self.seed_error():.0f} %, and the search is repeated on a "
+                                   f"{seeding.RESEED_GRID}× finer grid")
             return
         if best is not None and att.edge:
             att.escalations.append("random-seed fallback not tried: the seed's finer collocation presses against "

@@ -473,7 +473,7 @@ def _collocation_seed(tp, prob, dsol, i: int, label: str, *, intervals: int, tol
         fine = solved[n_intervals]
         if fine is None:
             return None
-        how = "4× finer" if n_intervals is None else f"{N} intervals"
+        how = f"{FINER_GRID}× finer" if n_intervals is None else f"{N} intervals"
         # Its own refine starts from it, not from the coarse minimum: 2.4 times fewer IPOPT iterations
         # for the plate–ball's 32 intervals from 12 than from 3.
         return _collocation_seed(tp, prob, fine, i, f"{label} ({how})", intervals=N, tol=tol_N, seed=seed)
